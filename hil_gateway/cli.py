@@ -15,16 +15,16 @@ import sys
 
 # sub-command name -> module implementing it (command modules keep their heavy imports inside run())
 COMMANDS: dict[str, str] = {
-    "record": "hil_gateway.traces.cli_record",
-    "play": "hil_gateway.traces.cli_play",
-    "decode": "hil_gateway.traces.cli_decode",
-    "replay-check": "hil_gateway.traces.cli_replay_check",
-    "check": "hil_gateway.check",
-    "busload": "hil_gateway.can.cli_busload",
-    "run": "hil_gateway.service.cli_run",
-    "demo": "hil_gateway.service.cli_demo",
-    "sim": "hil_gateway.control.sim_command",
-    "bench": "hil_gateway.control.bench_command",
+    "record": "hil_gateway.commands.record",
+    "play": "hil_gateway.commands.play",
+    "decode": "hil_gateway.commands.decode",
+    "replay-check": "hil_gateway.commands.replay_check",
+    "check": "hil_gateway.commands.check",
+    "busload": "hil_gateway.commands.busload",
+    "run": "hil_gateway.commands.run",
+    "demo": "hil_gateway.commands.demo",
+    "sim": "hil_gateway.commands.sim",
+    "bench": "hil_gateway.commands.bench",
 }
 
 

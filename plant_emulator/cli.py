@@ -21,8 +21,8 @@ from pathlib import Path
 
 from hil_gateway.can.buses import CanBuses
 from hil_gateway.can.config import BusConfig, CanConfig, ConfigError, load_can_config
-from hil_gateway.control.scenario import Scenario, ScenarioError, load_scenario
 from hil_gateway.model.params import RobotParams, RobotParamsError, load_robot_params
+from hil_gateway.world.scenario import Scenario, ScenarioError, load_scenario
 from plant_emulator.clock import CLOCK_MODES
 from plant_emulator.emulator import (
     Emulator,

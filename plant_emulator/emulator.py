@@ -34,8 +34,8 @@ import numpy as np
 
 from hil_gateway.can.codec import Codec, Decoded
 from hil_gateway.can.config import CanConfig
-from hil_gateway.geodesy import EnuOrigin
 from hil_gateway.model.params import RobotParams
+from hil_gateway.world.geodesy import EnuOrigin
 from plant_emulator.cia402 import DriveState, NmtState
 from plant_emulator.clock import CLOCK_MODES, LockstepClock, RealtimeClock, make_clock
 from plant_emulator.cylinder import CylinderConfig, CylinderDrive

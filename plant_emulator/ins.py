@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil_gateway.geodesy import EnuOrigin, enu_to_geodetic
+from hil_gateway.world.geodesy import EnuOrigin, enu_to_geodetic
 
 # NovAtel OEM7 enumerations (OEM7 Commands and Logs Reference Manual, "INS status", "position type")
 INS_STATUS_SOLUTION_GOOD = 3

@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil_gateway.control.types import ObstacleEvent
 from hil_gateway.model.params import RobotParams
+from hil_gateway.world.obstacles import ObstacleEvent
 
 
 @dataclass(frozen=True)

@@ -20,13 +20,14 @@ import numpy as np
 from hil_gateway.control.behaviours import BehaviourPlanner, RobotGeometry, TriggerConfig
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.mpc import PredictionModel, SolveResult, StageData, block_index, make_solver
-from hil_gateway.control.scenario import Scenario
-from hil_gateway.control.speed import TimeLaw
-from hil_gateway.control.types import ControlCommand, ObstacleEvent
+from hil_gateway.control.types import ControlCommand
 from hil_gateway.model.dynamics import N_U, N_X
 from hil_gateway.model.params import RobotParams
 from hil_gateway.model.steering import max_curvature_1pm
 from hil_gateway.model.tire import burckhardt_mu
+from hil_gateway.world.obstacles import ObstacleEvent
+from hil_gateway.world.scenario import Scenario
+from hil_gateway.world.speed import TimeLaw
 
 
 def ackermann_angles_vec(kappa_1pm: np.ndarray, wheelbase_m: float, track_m: np.ndarray) -> np.ndarray:

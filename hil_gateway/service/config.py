@@ -12,8 +12,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from hil_gateway.perception.obstacles import PerceptionConfig
 from hil_gateway.resources import data_path
-from hil_gateway.service.obstacles import PerceptionConfig
 from hil_gateway.service.supervisor import SupervisorConfig
 
 CLOCKS = ("realtime", "lockstep")

@@ -27,16 +27,17 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
-from hil_gateway.control.types import ControlCommand, ObstacleEvent
-from hil_gateway.geodesy import EnuOrigin, geodetic_to_enu
+from hil_gateway.control.types import ControlCommand
+from hil_gateway.estimation.estimator import InsSample, StateEstimator
 from hil_gateway.model.stewart import LegPose, clip_to_stroke, leg_fk, leg_geometries, leg_ik
+from hil_gateway.perception.obstacles import ObstacleTable
+from hil_gateway.perception.zenoh_link import GatewayZenoh, parse_command
 from hil_gateway.service.cia402_master import Cia402Master
 from hil_gateway.service.config import ServiceConfig
-from hil_gateway.service.estimator import InsSample, StateEstimator
-from hil_gateway.service.obstacles import ObstacleTable
 from hil_gateway.service.scheduler import CycleTick
 from hil_gateway.service.supervisor import Mode, Observation, Supervisor
-from hil_gateway.service.zenoh_link import GatewayZenoh, parse_command
+from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
+from hil_gateway.world.obstacles import ObstacleEvent
 
 # gateway status frame enumerations (docs/can-interface.md, GATEWAY_STATUS)
 # controller behaviour name -> GATEWAY_STATUS Behaviour (the frame has fewer names; unknown -> "other")

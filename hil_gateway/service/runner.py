@@ -15,13 +15,13 @@ from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import CanConfig
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
-from hil_gateway.control.scenario import Scenario
 from hil_gateway.model.params import load_robot_params
+from hil_gateway.perception.zenoh_link import GatewayZenoh, load_config
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.gateway import Gateway
 from hil_gateway.service.scheduler import LockstepScheduler, RealtimeScheduler
 from hil_gateway.service.supervisor import Mode
-from hil_gateway.service.zenoh_link import GatewayZenoh, load_config
+from hil_gateway.world.scenario import Scenario
 
 
 def make_controller(

@@ -23,14 +23,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from hil_gateway.control.types import ObstacleEvent
-from hil_gateway.service.obstacles import Inbox
-from hil_gateway.service.perception_schema import (
+from hil_gateway.perception.obstacles import Inbox
+from hil_gateway.perception.schema import (
     FreshnessLimits,
     ObstacleRejected,
     encode_obstacle_event,
     parse_obstacle_event,
 )
+from hil_gateway.world.obstacles import ObstacleEvent
 
 EVENTS_NAME = "obstacle_events.jsonl"
 

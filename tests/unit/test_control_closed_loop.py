@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 
 from hil_gateway.control.config import ControllerConfig
-from hil_gateway.control.scenario import load_scenario, scenario_from_dict
-from hil_gateway.control.sim import run_closed_loop
+from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.model.params import load_robot_params
+from hil_gateway.world.scenario import load_scenario, scenario_from_dict
 
 
 @pytest.mark.slow

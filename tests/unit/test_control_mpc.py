@@ -10,11 +10,11 @@ import pytest
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController, ackermann_angles_vec
 from hil_gateway.control.mpc import StageData, block_index
-from hil_gateway.control.scenario import scenario_from_dict
-from hil_gateway.control.sim import run_closed_loop
-from hil_gateway.control.types import ObstacleEvent
+from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.model.steering import ackermann_angles
+from hil_gateway.world.obstacles import ObstacleEvent
+from hil_gateway.world.scenario import scenario_from_dict
 
 PARAMS = load_robot_params()
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from hil_gateway.cli import main
-from hil_gateway.control.report import RunLog, compute_metrics, write_metrics, write_plots
 from hil_gateway.control.types import ControlCommand
+from hil_gateway.hil.report import RunLog, compute_metrics, write_metrics, write_plots
 
 REQUIRED = {
     "scenario",

@@ -11,10 +11,10 @@ from test_control_mpc import straight  # tests/unit is on sys.path (no __init__.
 
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
-from hil_gateway.control.scenario import load_scenario
-from hil_gateway.control.sim import run_closed_loop
-from hil_gateway.control.types import ObstacleEvent
+from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.model.params import load_robot_params
+from hil_gateway.world.obstacles import ObstacleEvent
+from hil_gateway.world.scenario import load_scenario
 
 PARAMS = load_robot_params()
 

@@ -7,15 +7,15 @@ import math
 import numpy as np
 import pytest
 
-from hil_gateway.control.path import Path, Segment
-from hil_gateway.control.scenario import (
+from hil_gateway.world.path import Path, Segment
+from hil_gateway.world.scenario import (
     ScenarioError,
     curvature_from_reference,
     load_scenario,
     scenario_from_dict,
     shipped_scenarios,
 )
-from hil_gateway.control.speed import SpeedConfig, TimeLaw
+from hil_gateway.world.speed import SpeedConfig, TimeLaw
 
 
 def test_every_shipped_scenario_loads_and_matches_table2():

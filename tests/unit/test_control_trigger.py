@@ -13,8 +13,8 @@ from hil_gateway.control.behaviours import (
     gamma_of,
     required_track_m,
 )
-from hil_gateway.control.types import ObstacleEvent
 from hil_gateway.model.params import load_robot_params
+from hil_gateway.world.obstacles import ObstacleEvent
 
 PARAMS = load_robot_params()
 GEOM = RobotGeometry.from_params(PARAMS)

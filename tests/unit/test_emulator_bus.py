@@ -9,9 +9,9 @@ import pytest
 
 from hil_gateway.can.buses import CanBuses
 from hil_gateway.can.config import config_from_dict
-from hil_gateway.control.scenario import load_scenario
-from hil_gateway.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.model.params import load_robot_params
+from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
+from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient, model_prediction
 from plant_emulator.cia402 import (
     CONTROLWORD_ENABLE_OPERATION,

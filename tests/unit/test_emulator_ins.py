@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from hil_gateway.geodesy import EnuOrigin, geodetic_to_enu
+from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from plant_emulator.clock import LockstepClock, make_clock
 from plant_emulator.ins import InsConfig, InsModel
 

@@ -7,10 +7,10 @@ import time
 import numpy as np
 import pytest
 
-from hil_gateway.control.scenario import GradeSection, load_scenario
 from hil_gateway.model.dynamics import make_plant_step, nominal_p
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.model.stewart import LegPose, leg_geometries, leg_ik
+from hil_gateway.world.scenario import GradeSection, load_scenario
 from plant_emulator.physics import PlantPhysics
 
 PARAMS = load_robot_params()

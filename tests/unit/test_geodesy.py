@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hil_gateway.geodesy import (
+from hil_gateway.world.geodesy import (
     WGS84_A_M,
     WGS84_B_M,
     EnuOrigin,

@@ -8,14 +8,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hil_gateway.control.types import ObstacleEvent
-from hil_gateway.service.perception_schema import (
+from hil_gateway.perception.schema import (
     REASONS,
     FreshnessLimits,
     ObstacleRejected,
     encode_obstacle_event,
     parse_obstacle_event,
 )
+from hil_gateway.world.obstacles import ObstacleEvent
 
 GOOD = {
     "schema_version": 1,

@@ -7,11 +7,15 @@ import time
 
 import zenoh
 
-from hil_gateway.control.scenario import load_scenario
-from hil_gateway.service.obstacles import ObstacleTable, PerceptionConfig
-from hil_gateway.service.perception_schema import parse_obstacle_event
-from hil_gateway.service.zenoh_link import GatewayZenoh, load_config
-from plant_emulator.perception import PerceptionStandIn, PerceptionStandInConfig, ZenohPerceptionStandIn
+from hil_gateway.hil.perception_standin import (
+    PerceptionStandIn,
+    PerceptionStandInConfig,
+    ZenohPerceptionStandIn,
+)
+from hil_gateway.perception.obstacles import ObstacleTable, PerceptionConfig
+from hil_gateway.perception.schema import parse_obstacle_event
+from hil_gateway.perception.zenoh_link import GatewayZenoh, load_config
+from hil_gateway.world.scenario import load_scenario
 
 
 def _pose(sc, s_m):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import threading
 
-from hil_gateway.control.types import ObstacleEvent
-from hil_gateway.service.obstacles import Inbox, ObstacleTable, PerceptionConfig
-from hil_gateway.service.perception_schema import encode_obstacle_event
+from hil_gateway.perception.obstacles import Inbox, ObstacleTable, PerceptionConfig
+from hil_gateway.perception.schema import encode_obstacle_event
+from hil_gateway.world.obstacles import ObstacleEvent
 
 
 def _ev(ident: str, stamp: float, s: float = 30.0) -> bytes:

@@ -6,8 +6,8 @@ import json
 
 import can
 
-from hil_gateway.service.demo import TRACE_NAME, DemoOptions, run_demo
-from hil_gateway.service.plant_side import Fault
+from hil_gateway.hil.demo import TRACE_NAME, DemoOptions, run_demo
+from hil_gateway.hil.plant_side import Fault
 
 
 def test_short_embedded_demo_writes_the_report(tmp_path):

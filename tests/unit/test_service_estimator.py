@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hil_gateway.service.estimator import (
+from hil_gateway.estimation.estimator import (
     InsSample,
     StateEstimator,
     body_velocity,

@@ -17,15 +17,15 @@ import pytest
 from hil_gateway.can.buses import CanBuses
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import load_can_config
-from hil_gateway.control.scenario import load_scenario
 from hil_gateway.control.types import ControlCommand
-from hil_gateway.geodesy import EnuOrigin, enu_to_geodetic
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.service.buses import with_interface
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.gateway import Gateway
 from hil_gateway.service.scheduler import LockstepScheduler
 from hil_gateway.service.supervisor import Mode
+from hil_gateway.world.geodesy import EnuOrigin, enu_to_geodetic
+from hil_gateway.world.scenario import load_scenario
 from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine
 
 _ids = itertools.count()

@@ -9,7 +9,7 @@ import time
 import pytest
 import zenoh
 
-from hil_gateway.service.zenoh_link import (
+from hil_gateway.perception.zenoh_link import (
     KEY_COMMAND,
     KEY_OBSTACLES,
     KEY_PERCEPTION_ALIVE,

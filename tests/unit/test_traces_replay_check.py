@@ -18,7 +18,7 @@ DEMO_MISSION_S = 1.0  # mission time of the recorded demo, s: start-up plus 50 c
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
     """hil-gateway demo (embedded default: virtual bus, lockstep, zenoh on loopback) of test1, recorded."""
-    from hil_gateway.service.demo import DemoOptions, run_demo
+    from hil_gateway.hil.demo import DemoOptions, run_demo
 
     out = tmp_path_factory.mktemp("demo")
     res = run_demo(DemoOptions(scenario="test1", out=out, duration_s=DEMO_MISSION_S, plots=False))
@@ -104,7 +104,7 @@ OBSTACLE_MISSION_S = 7.0
 @pytest.fixture(scope="module")
 def obstacle_run(tmp_path_factory):
     """hil-gateway demo of test4 (embedded default), recorded with its accepted obstacle events."""
-    from hil_gateway.service.demo import DemoOptions, run_demo
+    from hil_gateway.hil.demo import DemoOptions, run_demo
     from hil_gateway.traces.obstacle_log import EVENTS_NAME
 
     out = tmp_path_factory.mktemp("demo4")
@@ -209,10 +209,10 @@ def test_obstacle_event_log_round_trip(tmp_path):
     """Accepted events only are written (with the cycle they enter the controller), read back, replayed."""
     from types import SimpleNamespace
 
-    from hil_gateway.control.types import ObstacleEvent
-    from hil_gateway.service.obstacles import ObstacleTable
-    from hil_gateway.service.perception_schema import encode_obstacle_event, parse_obstacle_event
+    from hil_gateway.perception.obstacles import ObstacleTable
+    from hil_gateway.perception.schema import encode_obstacle_event, parse_obstacle_event
     from hil_gateway.traces.obstacle_log import ObstacleEventLog, ReplayPerception, read_obstacle_events
+    from hil_gateway.world.obstacles import ObstacleEvent
 
     gw = SimpleNamespace(cycles=5, now_s=0.08, mission_t_s=0.04)  # inside cycle index 4
     log = ObstacleEventLog(tmp_path / "ev.jsonl", gw)

@@ -13,10 +13,10 @@ import math
 import numpy as np
 import pytest
 
-from hil_gateway.control.scenario import load_scenario
-from hil_gateway.control.sim import run_closed_loop
+from hil_gateway.hil.demo import DemoOptions, run_demo
+from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.model.params import load_robot_params
-from hil_gateway.service.demo import DemoOptions, run_demo
+from hil_gateway.world.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
 
@@ -101,7 +101,7 @@ def _check_stopped(res, fault_t):
     ],
 )
 def test_feedback_faults_stop_the_robot(tmp_path, vcan0, kind, arg, reasons):
-    from hil_gateway.service.plant_side import Fault
+    from hil_gateway.hil.plant_side import Fault
 
     fault_t = 3.0
     res = _demo(
@@ -122,7 +122,7 @@ def test_feedback_faults_stop_the_robot(tmp_path, vcan0, kind, arg, reasons):
 
 
 def test_bad_crc_frame_is_counted_and_ignored(tmp_path, vcan0):
-    from hil_gateway.service.plant_side import Fault
+    from hil_gateway.hil.plant_side import Fault
 
     res = _demo(tmp_path, vcan0, "test1", duration_s=5.0, faults=[Fault(2.0, "bad_crc")], plots=False)
     assert res.metrics["frame_errors_by_reason"].get("bad_crc") == 1
@@ -131,7 +131,7 @@ def test_bad_crc_frame_is_counted_and_ignored(tmp_path, vcan0):
 
 @pytest.mark.parametrize("kind", ["perception_garbage", "perception_gone"])
 def test_perception_lost_while_widening_stops_the_robot(tmp_path, vcan0, kind):
-    from hil_gateway.service.plant_side import Fault
+    from hil_gateway.hil.plant_side import Fault
 
     # test4 starts widening for box1 (s = 12 m) at about 6.4 s: fault well inside the widening
     fault_t = 7.0
@@ -156,7 +156,7 @@ def test_perception_lost_while_widening_stops_the_robot(tmp_path, vcan0, kind):
 
 
 def test_resume_after_the_cause_is_gone(tmp_path, vcan0):
-    from hil_gateway.service.plant_side import Fault
+    from hil_gateway.hil.plant_side import Fault
 
     res = _demo(
         tmp_path,

@@ -1,6 +1,6 @@
 """State estimate x (10,) = [X, Y, psi, vx, vy, r, w1..w4] (docs/architecture.md) from decoded feedback.
 
-- Position: INS latitude/longitude (deg, as the codec and hil_gateway.geodesy use them) -> local east/north
+- Position: INS latitude/longitude (deg, as the codec and world.geodesy use them) -> local east/north
   (m) of the scenario origin (geodesy.geodetic_to_enu).
 - Yaw: psi = pi/2 - azimuth (NovAtel azimuth is clockwise from north; psi is counter-clockwise from east).
 - Yaw rate: r = -azimuth rate (same sign flip); if the INS gives no rate, the unwrapped azimuth

@@ -1,7 +1,7 @@
 """The demo's plant side: the plant emulator, the perception stand-in and scripted faults (for fault tests).
 
 Used in one process (embedded demo: ``DirectBuses`` on python-can ``virtual``, pumped by the gateway) and
-as a separate process (``python -m hil_gateway.service.plant_side``, for ``--bus socketcan``).
+as a separate process (``python -m hil_gateway.hil.plant_side``, for ``--bus socketcan``).
 
 A fault script is a list of ``Fault(t_s, kind, arg)`` applied at plant time ``t_s``:
 
@@ -242,13 +242,17 @@ def parse_faults(text: str | None) -> list[Fault]:
 def main(argv: list[str] | None = None) -> int:
     """Separate-process plant side for ``hil-gateway demo --bus socketcan``; ends on SIGTERM/SIGINT."""
     from hil_gateway.can.config import load_can_config
-    from hil_gateway.control.scenario import load_scenario
+    from hil_gateway.hil.perception_standin import (
+        PerceptionStandIn,
+        PerceptionStandInConfig,
+        ZenohPerceptionStandIn,
+    )
+    from hil_gateway.perception.zenoh_link import load_config
     from hil_gateway.service.buses import with_interface
-    from hil_gateway.service.zenoh_link import load_config
+    from hil_gateway.world.scenario import load_scenario
     from plant_emulator.emulator import EmulatorConfig
-    from plant_emulator.perception import PerceptionStandIn, PerceptionStandInConfig, ZenohPerceptionStandIn
 
-    ap = argparse.ArgumentParser(prog="python -m hil_gateway.service.plant_side")
+    ap = argparse.ArgumentParser(prog="python -m hil_gateway.hil.plant_side")
     ap.add_argument("--scenario", required=True)
     ap.add_argument("--bus", default="socketcan")
     ap.add_argument("--channel", default="vcan0")

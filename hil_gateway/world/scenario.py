@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from hil_gateway.control.path import Path, Segment
-from hil_gateway.control.speed import SpeedConfig, TimeLaw
-from hil_gateway.control.types import ObstacleEvent
 from hil_gateway.resources import data_path
+from hil_gateway.world.obstacles import ObstacleEvent
+from hil_gateway.world.path import Path, Segment
+from hil_gateway.world.speed import SpeedConfig, TimeLaw
 
 REAR_REACH_M = 1.0
 """Obstacles stay visible until their far edge is this far behind the robot's centre, m."""

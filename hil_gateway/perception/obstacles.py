@@ -13,8 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
-from hil_gateway.control.types import ObstacleEvent
-from hil_gateway.service.perception_schema import FreshnessLimits, ObstacleRejected, parse_obstacle_event
+from hil_gateway.perception.schema import FreshnessLimits, ObstacleRejected, parse_obstacle_event
+from hil_gateway.world.obstacles import ObstacleEvent
 
 T = TypeVar("T")
 

@@ -1,7 +1,7 @@
 """Reference paths: a chain of straight, arc and lane-change segments sampled on a uniform arc length.
 
 The path gives the geometric part of the reference x* = [Px*, Py*, Ptheta*] (paper, section 2.1); the
-time law (:mod:`hil_gateway.control.speed`) turns it into x*(t). Curvature is signed (left turn
+time law (:mod:`hil_gateway.world.speed`) turns it into x*(t). Curvature is signed (left turn
 positive, 1/m); eq 2 of the paper gives its magnitude K and the turning direction C_d.
 """
 

@@ -34,10 +34,10 @@ def run(args: argparse.Namespace) -> int:
     # a loaded machine made a cycle 3-6x slower (measured); effective only if numpy is not loaded yet
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from hil_gateway.control.config import ControllerConfig
-    from hil_gateway.control.report import write_log, write_metrics, write_plots
-    from hil_gateway.control.scenario import ScenarioError, load_scenario
-    from hil_gateway.control.sim import run_closed_loop
+    from hil_gateway.hil.report import write_log, write_metrics, write_plots
+    from hil_gateway.hil.sim import run_closed_loop
     from hil_gateway.model.params import RobotParamsError, load_robot_params
+    from hil_gateway.world.scenario import ScenarioError, load_scenario
 
     try:
         params = load_robot_params(args.robot)

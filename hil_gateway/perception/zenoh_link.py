@@ -18,8 +18,8 @@ from pathlib import Path
 
 import zenoh
 
+from hil_gateway.perception.obstacles import Inbox
 from hil_gateway.resources import data_path
-from hil_gateway.service.obstacles import Inbox
 
 KEY_OBSTACLES = "bitnaza/perception/obstacles"
 KEY_PERCEPTION_ALIVE = "bitnaza/perception/alive"

@@ -89,7 +89,6 @@ def _events_path(args: argparse.Namespace, trace: pathlib.Path) -> pathlib.Path 
 
 def run(args: argparse.Namespace) -> int:
     from hil_gateway.can.config import ConfigError, load_can_config
-    from hil_gateway.control.scenario import ScenarioError, load_scenario
     from hil_gateway.service.config import ServiceConfigError, load_service_config
     from hil_gateway.traces.decode import ChannelMap
     from hil_gateway.traces.obstacle_log import ReplayPerception, read_obstacle_events
@@ -105,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         split_cycles,
         summarize,
     )
+    from hil_gateway.world.scenario import ScenarioError, load_scenario
 
     trace = pathlib.Path(args.trace)
     try:

@@ -16,7 +16,7 @@ import math
 import re
 from dataclasses import dataclass
 
-from hil_gateway.control.types import ObstacleEvent
+from hil_gateway.world.obstacles import ObstacleEvent
 
 SCHEMA_VERSION = 1
 KINDS = ("box", "pedestrian", "vehicle", "wall", "unknown")  # documented; other lower-case names pass

@@ -25,10 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # effective only if numpy is not loaded yet
-    from hil_gateway.control.bench import pin_to_one_core, record_trajectory, replay, replay_interleaved
     from hil_gateway.control.config import ControllerConfig
-    from hil_gateway.control.scenario import load_scenario
+    from hil_gateway.hil.bench import pin_to_one_core, record_trajectory, replay, replay_interleaved
     from hil_gateway.model.params import load_robot_params
+    from hil_gateway.world.scenario import load_scenario
 
     cpu = pin_to_one_core()
     params = load_robot_params()

@@ -30,8 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hil_gateway.control.scenario import ScenarioError
-    from hil_gateway.service.demo import DemoOptions, run_demo
+    from hil_gateway.hil.demo import DemoOptions, run_demo
+    from hil_gateway.world.scenario import ScenarioError
 
     opts = DemoOptions(
         scenario=args.scenario,

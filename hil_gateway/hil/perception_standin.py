@@ -18,9 +18,9 @@ from dataclasses import dataclass
 
 import zenoh
 
-from hil_gateway.control.scenario import Scenario
-from hil_gateway.service.perception_schema import encode_obstacle_event
-from hil_gateway.service.zenoh_link import KEY_OBSTACLES, KEY_PERCEPTION_ALIVE
+from hil_gateway.perception.schema import encode_obstacle_event
+from hil_gateway.perception.zenoh_link import KEY_OBSTACLES, KEY_PERCEPTION_ALIVE
+from hil_gateway.world.scenario import Scenario
 
 GARBAGE = b'{"schema_version": 1, "id": "x", "width_m": "wide"}'
 

@@ -154,7 +154,7 @@ def _rt_summary(rt: Any) -> str:
 
 def _check_scenario(name: str, base_dir: Path, report: CheckReport) -> None:
     try:
-        from hil_gateway.control.scenario import ScenarioError, load_scenario
+        from hil_gateway.world.scenario import ScenarioError, load_scenario
     except ImportError as exc:
         report.add("config", "warn", f"scenario {name!r} not checked: {exc}")
         return

@@ -21,9 +21,9 @@ import numpy as np
 
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
-from hil_gateway.control.scenario import Scenario
-from hil_gateway.control.sim import run_closed_loop
+from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.model.params import RobotParams
+from hil_gateway.world.scenario import Scenario
 
 
 @dataclass

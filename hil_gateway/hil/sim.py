@@ -16,9 +16,9 @@ import numpy as np
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
 from hil_gateway.control.legs import LegTargets
-from hil_gateway.control.report import RunLog, compute_metrics
-from hil_gateway.control.scenario import Scenario
+from hil_gateway.hil.report import RunLog, compute_metrics
 from hil_gateway.model.params import RobotParams
+from hil_gateway.world.scenario import Scenario
 
 END_TOLERANCE_M = 0.5
 """The run is complete when the robot's centre is within this of the path's end, m."""

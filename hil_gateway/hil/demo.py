@@ -3,7 +3,7 @@
 Embedded default (no options): python-can ``virtual`` buses in one process, zenoh peers on 127.0.0.1
 (a free port), lockstep clock: the gateway sends SYNC, the in-process emulator (``DirectBuses``, pumped
 synchronously) advances one period and answers; obstacle events travel over zenoh for real.
-``bus="socketcan"``: the plant side runs as a separate process (``python -m hil_gateway.service.plant_side``)
+``bus="socketcan"``: the plant side runs as a separate process (``python -m hil_gateway.hil.plant_side``)
 on the given channel. ``clock="realtime"``: wall-clock periods (embedded: the emulator runs in a thread).
 
 Output: DIR/metrics.json (the sim's keys plus deadline_misses, frame_errors, collisions, safe_stops, ...),
@@ -32,15 +32,15 @@ from typing import Any
 import numpy as np
 
 from hil_gateway.can.config import load_can_config
-from hil_gateway.control.report import RunLog, compute_metrics, write_metrics, write_plots
-from hil_gateway.control.scenario import load_scenario
-from hil_gateway.control.sim import END_TOLERANCE_M
+from hil_gateway.hil.plant_side import DirectBuses, Fault, PlantReport, PlantSide
+from hil_gateway.hil.report import RunLog, compute_metrics, write_metrics, write_plots
+from hil_gateway.hil.sim import END_TOLERANCE_M
 from hil_gateway.service.buses import with_interface
 from hil_gateway.service.config import ServiceConfig, load_service_config
 from hil_gateway.service.gateway import Gateway
-from hil_gateway.service.plant_side import DirectBuses, Fault, PlantReport, PlantSide
 from hil_gateway.service.runner import make_scheduler, open_service, run_loop
 from hil_gateway.service.supervisor import Mode
+from hil_gateway.world.scenario import load_scenario
 
 TRACE_NAME = "can_trace.log"
 
@@ -112,9 +112,13 @@ def _service_config(opts: DemoOptions) -> ServiceConfig:
 
 def run_demo(opts: DemoOptions) -> DemoResult:
     """Run the demo and write its report; returns the metrics and the objects for tests to inspect."""
-    from hil_gateway.service.zenoh_link import load_config
+    from hil_gateway.hil.perception_standin import (
+        PerceptionStandIn,
+        PerceptionStandInConfig,
+        ZenohPerceptionStandIn,
+    )
+    from hil_gateway.perception.zenoh_link import load_config
     from plant_emulator.emulator import EmulatorConfig
-    from plant_emulator.perception import PerceptionStandIn, PerceptionStandInConfig, ZenohPerceptionStandIn
 
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -187,7 +191,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             cmd = [
                 sys.executable,
                 "-m",
-                "hil_gateway.service.plant_side",
+                "hil_gateway.hil.plant_side",
                 "--scenario",
                 opts.scenario,
                 "--bus",

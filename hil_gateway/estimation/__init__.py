@@ -1,0 +1,1 @@
+"""State estimation: the controller's state x (10,) from INS, drive and cylinder feedback."""
