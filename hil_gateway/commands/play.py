@@ -9,7 +9,7 @@ import threading
 
 import can
 
-from hil_gateway.traces.busspec import bus_spec_arg
+from hil_gateway.commands.common import bus_spec_arg
 from hil_gateway.traces.play import Router, parse_id_filter, play
 from hil_gateway.traces.progress import Progress
 from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace

@@ -9,7 +9,8 @@ import threading
 
 import can
 
-from hil_gateway.traces.busspec import BusSpec, bus_spec_arg
+from hil_gateway.commands.common import bus_spec_arg
+from hil_gateway.traces.busspec import BusSpec
 from hil_gateway.traces.record import TraceRecorder, record
 
 HELP = "record every frame of one or two CAN buses into a trace (.blf .asc .log .trc .csv ...)"

@@ -7,7 +7,6 @@ recorded on channel ``can0`` to ``vcan0``.
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass, field
 
 import can
@@ -78,15 +77,3 @@ def parse_bus_spec(text: str, allow_routing: bool = False) -> BusSpec:
         key, value = opt.split("=", 1)
         options[key.strip()] = _value(value.strip())
     return BusSpec(interface=interface, channel=channel, options=options, recorded=recorded)
-
-
-def bus_spec_arg(allow_routing: bool = False):
-    """An argparse ``type=`` turning a ValueError into a clean usage error."""
-
-    def convert(text: str) -> BusSpec:
-        try:
-            return parse_bus_spec(text, allow_routing=allow_routing)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
-
-    return convert
