@@ -23,6 +23,9 @@ KINDS = ("box", "pedestrian", "vehicle", "wall", "unknown")  # documented; other
 _KIND_RE = re.compile(r"[a-z][a-z0-9_]{0,31}")
 MAX_PAYLOAD_BYTES = 4096
 MAX_ID_LEN = 64
+# integers beyond this magnitude are out of range before any conversion (float() of a 310-digit integer
+# raises OverflowError); every bound in _NUMBERS is far inside it
+MAX_ABS_INT = 10**15
 
 # member -> (lowest, highest) allowed value, SI units; bounds are inclusive, None means unbounded
 _NUMBERS: dict[str, tuple[float | None, float | None]] = {
@@ -37,6 +40,7 @@ _NUMBERS: dict[str, tuple[float | None, float | None]] = {
 # rejection reasons (counter keys)
 REASONS = (
     "too_large",
+    "bad_payload_type",
     "not_utf8",
     "not_json",
     "not_object",
@@ -79,11 +83,34 @@ def _number(obj: dict, key: str) -> float:
     v = obj[key]
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise ObstacleRejected("bad_type", f"{key} must be a number, got {type(v).__name__}")
+    if isinstance(v, int) and not -MAX_ABS_INT <= v <= MAX_ABS_INT:
+        raise ObstacleRejected("out_of_range", f"{key} is an integer of {len(str(abs(v)))} digits")
     v = float(v)
     lo, hi = _NUMBERS[key]
     if not math.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
         raise ObstacleRejected("out_of_range", f"{key}={v!r} outside [{lo}, {hi}]")
     return v
+
+
+def decode_json_text(payload: object, max_bytes: int) -> str:
+    """The UTF-8 text of a message payload, size-capped before anything is parsed.
+
+    Raises ``ObstacleRejected`` (reasons ``bad_payload_type``, ``too_large``, ``not_utf8``).
+    """
+    if isinstance(payload, str):
+        size = len(payload)  # characters <= bytes: a longer string is certainly too large
+        if size > max_bytes:
+            raise ObstacleRejected("too_large", f"{size} characters > {max_bytes} bytes")
+        return payload
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise ObstacleRejected("bad_payload_type", f"payload is {type(payload).__name__}")
+    raw = bytes(payload)
+    if len(raw) > max_bytes:
+        raise ObstacleRejected("too_large", f"{len(raw)} bytes > {max_bytes}")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ObstacleRejected("not_utf8", str(exc)) from None
 
 
 def parse_obstacle_event(
@@ -96,19 +123,11 @@ def parse_obstacle_event(
         now_s: the receiver's clock, s, in the same time base as the events' ``stamp_s``.
         limits: staleness limits.
     """
-    if len(payload) > MAX_PAYLOAD_BYTES:
-        raise ObstacleRejected("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES}")
-    if isinstance(payload, bytes | bytearray | memoryview):
-        try:
-            text = bytes(payload).decode("utf-8")
-        except UnicodeDecodeError as exc:
-            raise ObstacleRejected("not_utf8", str(exc)) from None
-    else:
-        text = payload
+    text = decode_json_text(payload, MAX_PAYLOAD_BYTES)
     try:
         obj = json.loads(text)
-    except (json.JSONDecodeError, RecursionError) as exc:
-        raise ObstacleRejected("not_json", str(exc)) from None
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError, int digit limit, deep nesting
+        raise ObstacleRejected("not_json", str(exc)[:200]) from None
     if not isinstance(obj, dict):
         raise ObstacleRejected("not_object", f"top level is {type(obj).__name__}")
     version = obj.get("schema_version")

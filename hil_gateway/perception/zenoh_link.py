@@ -19,6 +19,7 @@ from pathlib import Path
 import zenoh
 
 from hil_gateway.perception.obstacles import Inbox
+from hil_gateway.perception.schema import ObstacleRejected, decode_json_text
 from hil_gateway.resources import data_path
 
 KEY_OBSTACLES = "bitnaza/perception/obstacles"
@@ -28,6 +29,7 @@ KEY_COMMAND = "bitnaza/gateway/command"
 KEY_GATEWAY_ALIVE = "bitnaza/gateway/alive"
 
 COMMANDS = ("resume", "stop")
+MAX_COMMAND_BYTES = 1024  # a command is one short JSON object; larger payloads are refused unparsed
 
 
 class ZenohConfigError(ValueError):
@@ -63,15 +65,21 @@ def load_config(
     return conf
 
 
-def parse_command(payload: bytes) -> str:
-    """Validate a command message; returns the command name or raises ValueError."""
+def parse_command(payload: object) -> str:
+    """Validate a command message; returns the command name or raises ValueError.
+
+    Total: the payload is size-capped (MAX_COMMAND_BYTES) before it is parsed, and every malformed
+    input (wrong type, invalid UTF-8, not JSON, deep nesting, huge numbers) ends in ValueError.
+    """
     try:
-        obj = json.loads(bytes(payload).decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"command is not JSON: {exc}") from None
+        obj = json.loads(decode_json_text(payload, MAX_COMMAND_BYTES))
+    except ObstacleRejected as exc:
+        raise ValueError(f"command payload: {exc}") from None
+    except (ValueError, RecursionError) as exc:
+        raise ValueError(f"command is not JSON: {str(exc)[:200]}") from None
     cmd = obj.get("command") if isinstance(obj, dict) else None
-    if cmd not in COMMANDS:
-        raise ValueError(f"command must be one of {COMMANDS}, got {cmd!r}")
+    if not isinstance(cmd, str) or cmd not in COMMANDS:
+        raise ValueError(f"command must be one of {COMMANDS}, got {str(cmd)[:40]!r}")
     return cmd
 
 
