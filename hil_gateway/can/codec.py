@@ -109,8 +109,12 @@ class _Layout:
             self.bounds[s.name] = (lo, hi)
         self.scales = {s.name: (float(s.scale), float(s.offset)) for s in message.signals}
 
-    def out_of_range(self, raw: dict[str, int]) -> str | None:
+    def out_of_range(self, raw: dict[str, int], checked_elsewhere: tuple[str, ...] = ()) -> str | None:
+        """The first signal outside its DBC range, or None (``checked_elsewhere``: signals with a
+        more specific check of their own, e.g. the E2E counter)."""
         for name, value in raw.items():
+            if name in checked_elsewhere:
+                continue
             lo, hi = self.bounds[name]
             if not lo <= value <= hi:
                 return name
@@ -332,7 +336,11 @@ class Codec:
         if len(data) != route.template.length:
             self.errors["bad_length"] += 1
             return None
-        raw = self._raw_decode(layout, data)
+        protected = route.kind == "gateway_status"
+        if protected and e2e_p01_crc(self.cfg.gateway.status_data_id, data[1:]) != data[0]:
+            self.errors["bad_crc"] += 1  # integrity first: a corrupt frame says nothing about its ranges
+            return None
+        raw = self._raw_decode(layout, data, ("Counter",) if protected else ())
         if raw is None:
             return None
         signals = self._to_si(route.kind, layout, raw, data)
@@ -343,9 +351,11 @@ class Codec:
     def _lay_of(self, template: Any) -> _Layout:
         return self._lay[template.name]
 
-    def _raw_decode(self, layout: _Layout, data: bytes) -> dict[str, int] | None:
+    def _raw_decode(
+        self, layout: _Layout, data: bytes, checked_elsewhere: tuple[str, ...] = ()
+    ) -> dict[str, int] | None:
         raw = layout.message.decode(data, decode_choices=False, scaling=False)
-        if layout.out_of_range(raw) is not None:
+        if layout.out_of_range(raw, checked_elsewhere) is not None:
             self.errors["out_of_range"] += 1
             return None
         return raw
@@ -448,9 +458,6 @@ class Codec:
         return None
 
     def _status_si(self, raw: dict[str, int], data: bytes) -> dict[str, Any] | None:
-        if e2e_p01_crc(self.cfg.gateway.status_data_id, data[1:]) != data[0]:
-            self.errors["bad_crc"] += 1
-            return None
         verdict = self._status_check.check(raw["Counter"])
         if verdict not in ("ok", "initial"):
             self.errors[verdict] += 1

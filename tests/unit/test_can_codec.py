@@ -372,3 +372,38 @@ def test_everything_on_one_bus() -> None:
     c = Codec(cfg)
     d = c.decode(c.encode_cylinder_status(0x36, 0x1237, 0.05), "drive")
     assert d.device == "leg3.cyl6" and d.signals["position_m"] == pytest.approx(0.05)
+
+
+def _status_with(data: bytearray) -> can.Message:
+    """A status frame with ``data`` and a CRC recomputed over it (a well-formed frame of a bad sender)."""
+    from hil_gateway.can.crc import e2e_p01_crc
+
+    data[0] = e2e_p01_crc(CFG.gateway.status_data_id, bytes(data[1:]))
+    return can.Message(arbitration_id=0x120, data=bytes(data), is_extended_id=False)
+
+
+def test_status_counter_15_is_a_bad_counter_not_out_of_range() -> None:
+    rx = Codec(CFG)
+    data = bytearray(Codec(CFG).encode_gateway_status("running", 0, "track").data)
+    data[1] = (data[1] & 0xF0) | 0x0F  # E2E profile 1 counters run 0..14; 15 is invalid
+    assert rx.decode(_status_with(data), "drive") is None
+    assert dict(rx.errors) == {"bad_counter": 1}
+
+
+def test_status_crc_is_checked_before_ranges() -> None:
+    """A corrupted frame whose bits also break a range is one bad_crc, never out_of_range as well."""
+    rx = Codec(CFG)
+    data = bytearray(Codec(CFG).encode_gateway_status("running", 0, "track").data)
+    data[1] |= 0x0F  # counter 15 (out of the DBC range) and the CRC no longer matches
+    assert (
+        rx.decode(can.Message(arbitration_id=0x120, data=bytes(data), is_extended_id=False), "drive") is None
+    )
+    assert dict(rx.errors) == {"bad_crc": 1}
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.binary(min_size=8, max_size=8))
+def test_each_bad_status_frame_is_counted_under_one_reason(data: bytes) -> None:
+    rx = Codec(CFG)
+    out = rx.decode(can.Message(arbitration_id=0x120, data=data, is_extended_id=False), "drive")
+    assert sum(rx.errors.values()) == (0 if out is not None else 1), dict(rx.errors)
