@@ -13,6 +13,8 @@ import argparse
 import importlib
 import sys
 
+from hil_gateway.rt import limit_numeric_threads
+
 # sub-command name -> module implementing it (command modules keep their heavy imports inside run())
 COMMANDS: dict[str, str] = {
     "record": "hil_gateway.commands.record",
@@ -40,6 +42,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    limit_numeric_threads()  # every sub-command: one BLAS thread (hil_gateway.rt)
     args = build_parser().parse_args(argv)
     return int(args._run(args) or 0)
 

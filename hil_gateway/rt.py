@@ -21,6 +21,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from threadpoolctl import threadpool_info, threadpool_limits
+
 MCL_CURRENT = 1  # <sys/mman.h>
 MCL_FUTURE = 2
 
@@ -184,3 +186,22 @@ def apply_rt(cfg: RtConfig, include_gc: bool = False) -> RtReport:
     if cfg.required and report.failures:
         raise RtError("required real-time settings failed: " + "; ".join(r.line() for r in report.failures))
     return report
+
+
+NUMERIC_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def limit_numeric_threads(threads: int = 1) -> dict[str, Any]:
+    """One BLAS/OpenMP thread in this process and in every process it starts; call once at start-up.
+
+    The MPC's matrices are small (at most 120 x 120): BLAS threads gain nothing on them and, on a loaded
+    2-core machine, OpenBLAS threads spinning against each other made one 120 x 120 solve take 6-7 ms
+    instead of ~0.2 ms (measured). The environment variables reach child processes (and numpy imported
+    later); ``threadpoolctl`` limits the pools of libraries already loaded in this process, so it works
+    after numpy has been imported too. Returns what was set (for the start-up report).
+    """
+    for name in NUMERIC_THREAD_VARIABLES:
+        os.environ[name] = str(threads)
+    threadpool_limits(limits=threads)
+    pools = [{"api": p.get("internal_api"), "threads": p.get("num_threads")} for p in threadpool_info()]
+    return {"threads": threads, "pools": pools}

@@ -22,6 +22,7 @@ from pathlib import Path
 from hil_gateway.can.buses import CanBuses
 from hil_gateway.can.config import BusConfig, CanConfig, ConfigError, load_can_config
 from hil_gateway.model.params import RobotParams, RobotParamsError, load_robot_params
+from hil_gateway.rt import limit_numeric_threads
 from hil_gateway.world.scenario import Scenario, ScenarioError, load_scenario
 from plant_emulator.clock import CLOCK_MODES
 from plant_emulator.emulator import (
@@ -173,6 +174,7 @@ def _serve(
 
 
 def main(argv: list[str] | None = None) -> int:
+    limit_numeric_threads()  # one BLAS thread (hil_gateway.rt)
     args = build_parser().parse_args(argv)
     if args.command == "run":
         return run(args)

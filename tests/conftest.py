@@ -13,6 +13,11 @@ from pathlib import Path
 
 import pytest
 
+from hil_gateway.rt import limit_numeric_threads
+
+# the tests run demos and simulations in this process: one BLAS thread, as every command has
+limit_numeric_threads()
+
 _VCAN_DIR = Path(__file__).resolve().parent / "vcan"
 
 

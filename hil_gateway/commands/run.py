@@ -47,10 +47,7 @@ def _load_rt_config(path: Path | None):
 
 
 def run(args: argparse.Namespace) -> int:
-    import os
 
-    # one BLAS thread: the MPC's small matrices gain nothing from threads, which only add jitter
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # effective only if numpy is not loaded yet
     from hil_gateway.can.config import ConfigError, load_can_config
     from hil_gateway.perception.zenoh_link import ZenohConfigError
     from hil_gateway.rt import RtError, apply_rt, freeze_gc

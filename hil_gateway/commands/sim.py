@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -30,9 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # one BLAS thread: the MPC's matrices are small, and OpenBLAS threads spinning against each other on
-    # a loaded machine made a cycle 3-6x slower (measured); effective only if numpy is not loaded yet
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from hil_gateway.control.config import ControllerConfig
     from hil_gateway.hil.report import write_log, write_metrics, write_plots
     from hil_gateway.hil.sim import run_closed_loop
