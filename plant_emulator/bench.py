@@ -14,19 +14,18 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from hil_gateway.can.cia402 import STATE_MASK, STATUSWORD_OF_STATE, Cia402State, Controlword, NmtCommand
 from hil_gateway.can.codec import Codec, Decoded
 from hil_gateway.can.config import CanConfig
 from hil_gateway.model.dynamics import make_plant_step, nominal_p
 from hil_gateway.model.params import RobotParams
-from plant_emulator.cia402 import CONTROLWORD_ENABLE_OPERATION, CONTROLWORD_SHUTDOWN, CONTROLWORD_SWITCH_ON
 
-# CiA 402 power-up of a drive: (controlword sent, statusword & 0x6F expected after the next SYNC)
+# CiA 402 power-up of a drive: (controlword sent, statusword & STATE_MASK expected after the next SYNC)
 ENABLE_SEQUENCE: tuple[tuple[int, int], ...] = (
-    (CONTROLWORD_SHUTDOWN, 0x21),  # READY TO SWITCH ON
-    (CONTROLWORD_SWITCH_ON, 0x23),  # SWITCHED ON
-    (CONTROLWORD_ENABLE_OPERATION, 0x27),  # OPERATION ENABLED
+    (Controlword.SHUTDOWN, STATUSWORD_OF_STATE[Cia402State.READY_TO_SWITCH_ON]),
+    (Controlword.SWITCH_ON, STATUSWORD_OF_STATE[Cia402State.SWITCHED_ON]),
+    (Controlword.ENABLE_OPERATION, STATUSWORD_OF_STATE[Cia402State.OPERATION_ENABLED]),
 )
-STATE_BITS_MASK = 0x6F  # statusword bits 0-3, 5, 6: the CiA 402 state coding
 
 
 @dataclass
@@ -78,17 +77,17 @@ class BenchClient:
     def enable_drives(self, torque_nm: float = 0.0) -> list[list[int]]:
         """NMT start, then each step of ``ENABLE_SEQUENCE`` to all four drives followed by a SYNC.
 
-        Returns, per step, the four drives' statusword state bits (``& STATE_BITS_MASK``) that answered the
+        Returns, per step, the four drives' statusword state bits (``& STATE_MASK``) that answered the
         SYNC; the caller checks them against ``ENABLE_SEQUENCE``.
         """
-        self.nmt("start")
+        self.nmt(NmtCommand.START)
         names = [f"DRIVE{i}_TPDO1" for i in range(1, 5)]
         states = []
         for controlword, _expected in ENABLE_SEQUENCE:
             for wheel in range(1, 5):
                 self.drive(wheel, controlword, torque_nm)
             got = self.sync(names)
-            states.append([got[n].signals["statusword"] & STATE_BITS_MASK for n in names])
+            states.append([got[n].signals["statusword"] & STATE_MASK for n in names])
         return states
 
     # ---- receiving ------------------------------------------------------------------------------

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant_emulator.cia402 import Cia402StateMachine, DriveState, NmtState, NmtStateMachine, SyncRpdoNode
-from plant_emulator.drive import EMCY_RPDO_TIMEOUT
+from hil_gateway.can.cia402 import Cia402State, EmcyCode, NmtState
+from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine, SyncRpdoNode
 
 
 @dataclass(frozen=True)
@@ -102,10 +102,10 @@ class CylinderDrive(SyncRpdoNode):
         if self._pending is not None:
             controlword, target = self._pending
             self._pending = None
-            was_fault = self.sm.state is DriveState.FAULT
+            was_fault = self.sm.state is Cia402State.FAULT
             self.sm.apply_controlword(controlword)
-            if was_fault and self.sm.state is not DriveState.FAULT:
-                self.emcy_queue.append(0x0000)
+            if was_fault and self.sm.state is not Cia402State.FAULT:
+                self.emcy_queue.append(EmcyCode.NO_ERROR)
             if self.sm.operation_enabled:
                 self.commanded_m = target
         if not self.sm.operation_enabled:
@@ -124,13 +124,13 @@ class CylinderDrive(SyncRpdoNode):
     def check_timeout(self, now_s: float, actual_m: float) -> bool:
         """Fault (and hold ``actual_m``) if enabled and no RPDO came for ``rpdo_timeout_s``."""
         if self._rpdo_timed_out(now_s, self.config.rpdo_timeout_s):
-            self.fault(EMCY_RPDO_TIMEOUT, actual_m)
+            self.fault(EmcyCode.RPDO_TIMEOUT, actual_m)
             return True
         return False
 
     def fault(self, error_code: int, actual_m: float) -> None:
         """Enter FAULT and hold ``actual_m`` (EMCY queued)."""
-        if self.sm.state is not DriveState.FAULT:
+        if self.sm.state is not Cia402State.FAULT:
             self.emcy_queue.append(error_code)
             self.sm.raise_fault(error_code)
             self.hold_m = actual_m

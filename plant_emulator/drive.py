@@ -10,10 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from plant_emulator.cia402 import Cia402StateMachine, DriveState, NmtState, NmtStateMachine, SyncRpdoNode
-
-# CiA 301 emergency error code "RPDO timeout"
-EMCY_RPDO_TIMEOUT = 0x8250
+from hil_gateway.can.cia402 import Cia402State, EmcyCode, NmtState
+from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine, SyncRpdoNode
 
 
 @dataclass(frozen=True)
@@ -102,10 +100,10 @@ class WheelDrive(SyncRpdoNode):
             return
         controlword, torque = self._pending
         self._pending = None
-        was_fault = self.sm.state is DriveState.FAULT
+        was_fault = self.sm.state is Cia402State.FAULT
         self.sm.apply_controlword(controlword)
-        if was_fault and self.sm.state is not DriveState.FAULT:
-            self.emcy_queue.append(0x0000)  # EMCY "error reset / no error"
+        if was_fault and self.sm.state is not Cia402State.FAULT:
+            self.emcy_queue.append(EmcyCode.NO_ERROR)
         self.target_torque_nm = torque
 
     def nmt_command(self, command: int, target_node: int) -> None:
@@ -121,13 +119,13 @@ class WheelDrive(SyncRpdoNode):
     def check_timeout(self, now_s: float) -> bool:
         """Fault the drive if enabled and no RPDO arrived for ``rpdo_timeout_s``. True when it faulted."""
         if self._rpdo_timed_out(now_s, self.config.rpdo_timeout_s):
-            self.fault(EMCY_RPDO_TIMEOUT)
+            self.fault(EmcyCode.RPDO_TIMEOUT)
             return True
         return False
 
     def fault(self, error_code: int) -> None:
         """Enter FAULT: the power stage switches off, the torque drops to zero at once (EMCY queued)."""
-        if self.sm.state is not DriveState.FAULT:
+        if self.sm.state is not Cia402State.FAULT:
             self.emcy_queue.append(error_code)
         self.sm.raise_fault(error_code)
         self.torque_actual_nm = 0.0

@@ -32,11 +32,11 @@ from typing import Any, Protocol
 import can
 import numpy as np
 
+from hil_gateway.can.cia402 import Cia402State, EmcyCode, NmtState
 from hil_gateway.can.codec import Codec, Decoded
 from hil_gateway.can.config import CanConfig
 from hil_gateway.model.params import RobotParams
 from hil_gateway.world.geodesy import EnuOrigin
-from plant_emulator.cia402 import DriveState, NmtState
 from plant_emulator.clock import CLOCK_MODES, LockstepClock, RealtimeClock, make_clock
 from plant_emulator.cylinder import CylinderConfig, CylinderDrive
 from plant_emulator.drive import DriveConfig, WheelDrive
@@ -52,7 +52,7 @@ CHUNK_S = 0.005  # plant integration chunk (see _advance_to), s
 
 def error_register(error_code: int) -> int:
     """Error register (0x1001) that goes with a CiA 301 / 402 emergency error code (0 for "no error")."""
-    if error_code == 0:
+    if error_code == EmcyCode.NO_ERROR:
         return 0
     group = {0x2: 0x02, 0x3: 0x04, 0x4: 0x08, 0x8: 0x10}.get(error_code >> 12, 0x00)
     return 0x01 | group
@@ -424,7 +424,7 @@ class Emulator:
         if wire == self._wire_cyl:
             nodes += [c for leg in self.cylinders for c in leg]
         for node in nodes:
-            was_fault = node.sm.state is DriveState.FAULT
+            was_fault = node.sm.state is Cia402State.FAULT
             node.nmt.boot_pending = False
             try:
                 node.nmt_command(command, target)
@@ -437,7 +437,7 @@ class Emulator:
                     self._targets_dirty = True
                 self._boot_up(node)
                 if was_fault:  # the fault is gone: EMCY "error reset"
-                    node.emcy_queue.append(0x0000)
+                    node.emcy_queue.append(EmcyCode.NO_ERROR)
         self._push_targets()
         self._flush_emcy()
 
@@ -643,7 +643,9 @@ class Emulator:
 
     def _boot_up(self, node: WheelDrive | CylinderDrive) -> None:
         node.nmt.boot_pending = False
-        self._send(self._bus_of(node), lambda: self.codec.encode_heartbeat(node.node_id, 0), "boot_up")
+        self._send(
+            self._bus_of(node), lambda: self.codec.encode_heartbeat(node.node_id, NmtState.BOOT_UP), "boot_up"
+        )
 
     def _send(self, group: str, make: Callable[[], can.Message | list[can.Message]], what: str) -> None:
         """Encode (``make``) and send on the bus of device group ``group``; errors are counted."""

@@ -16,17 +16,17 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil_gateway.can.config import (  # noqa: E402
-    COB_EMCY,
-    COB_HEARTBEAT,
+from hil_gateway.can.cia402 import (  # noqa: E402
     COB_NMT,
-    COB_RPDO1,
     COB_SYNC,
-    COB_TPDO1,
-    COB_TPDO2,
-    CanConfig,
-    load_can_config,
+    NMT_COMMAND_NAMES,
+    NMT_STATE_NAMES,
+    emcy_id,
+    heartbeat_id,
+    rpdo_id,
+    tpdo_id,
 )
+from hil_gateway.can.config import CanConfig, load_can_config  # noqa: E402
 
 SRC_CIA301 = "CiA 301 (CANopen application layer), predefined connection set"
 SRC_CIA402 = "CiA 402 / IEC 61800-7-201 (drives and motion control profile)"
@@ -44,8 +44,6 @@ SRC_129026 = (
     "NMEA 2000 PGN 129026 COG and SOG Rapid Update, single frame; field layout as in the public canboat "
     "PGN database (canboat.github.io/canboat/canboat.html)"
 )
-HB_STATES = {0: "boot_up", 4: "stopped", 5: "operational", 127: "pre_operational"}
-NMT_COMMANDS = {1: "start", 2: "stop", 128: "pre_operational", 129: "reset_node", 130: "reset_communication"}
 MODES = {0: "init", 1: "ready", 2: "running", 3: "degraded", 4: "stopped", 5: "fault"}
 BEHAVIOURS = {0: "track", 1: "widen", 2: "raise", 3: "restore", 4: "bypass", 5: "hold", 255: "other"}
 COG_REFERENCE = {0: "true", 1: "magnetic", 2: "error", 3: "null"}
@@ -118,7 +116,7 @@ def canopen_common(cfg: CanConfig) -> list[Msg]:
                     minimum=0,
                     maximum=130,
                     comment="NMT command specifier",
-                    choices=NMT_COMMANDS,
+                    choices=NMT_COMMAND_NAMES,
                 ),
                 Sig("NodeId", 8, 8, minimum=0, maximum=127, comment="target node, 0 = all nodes"),
             ],
@@ -147,7 +145,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
         msgs.append(
             Msg(
                 f"{prefix}_RPDO1",
-                COB_RPDO1 + node,
+                rpdo_id(node, 1),
                 4,
                 "GATEWAY",
                 [dev],
@@ -171,7 +169,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
         msgs.append(
             Msg(
                 f"{prefix}_TPDO1",
-                COB_TPDO1 + node,
+                tpdo_id(node, 1),
                 4,
                 dev,
                 receivers,
@@ -195,7 +193,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
         msgs.append(
             Msg(
                 f"{prefix}_TPDO2",
-                COB_TPDO2 + node,
+                tpdo_id(node, 2),
                 8,
                 dev,
                 receivers,
@@ -225,7 +223,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
         msgs.append(
             Msg(
                 f"{prefix}_RPDO1",
-                COB_RPDO1 + node,
+                rpdo_id(node, 1),
                 6,
                 "GATEWAY",
                 [dev],
@@ -237,7 +235,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
         msgs.append(
             Msg(
                 f"{prefix}_TPDO1",
-                COB_TPDO1 + node,
+                tpdo_id(node, 1),
                 6,
                 dev,
                 receivers,
@@ -250,7 +248,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
     msgs.append(
         Msg(
             f"{prefix}_EMCY",
-            COB_EMCY + node,
+            emcy_id(node),
             8,
             dev,
             receivers,
@@ -265,11 +263,11 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
     msgs.append(
         Msg(
             f"{prefix}_HEARTBEAT",
-            COB_HEARTBEAT + node,
+            heartbeat_id(node),
             1,
             dev,
             receivers,
-            [Sig("NMTState", 0, 8, minimum=0, maximum=127, comment="NMT state", choices=HB_STATES)],
+            [Sig("NMTState", 0, 8, minimum=0, maximum=127, comment="NMT state", choices=NMT_STATE_NAMES)],
             f"Heartbeat (producer time 0x1017). Source: {SRC_CIA301}.",
             hb_ms,
         )

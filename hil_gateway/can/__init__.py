@@ -1,1 +1,2 @@
-"""CAN interface: configuration, DBC codec, NMEA 2000 fast packets, CRC, buses, bus load."""
+"""CAN interface: configuration, DBC codec, CiA 402 / CiA 301 definitions, NMEA 2000 fast packets, CRC, buses,
+bus load."""

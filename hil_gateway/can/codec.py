@@ -11,23 +11,26 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import can
 import cantools
 
-from hil_gateway.can.config import (
-    COB_EMCY,
-    COB_HEARTBEAT,
+from hil_gateway.can.cia402 import (
     COB_NMT,
-    COB_RPDO1,
     COB_SYNC,
-    COB_TPDO1,
-    COB_TPDO2,
-    CanConfig,
+    NMT_COMMAND_NAMES,
+    NMT_STATE_NAMES,
+    emcy_id,
+    heartbeat_id,
+    rpdo_id,
+    tpdo_id,
 )
+from hil_gateway.can.config import CanConfig
 from hil_gateway.can.crc import E2E_COUNTER_MODULO, E2eCounterCheck, e2e_p01_crc
 from hil_gateway.can.fastpacket import FastPacketAssembler, split
 from hil_gateway.resources import dbc_dir
@@ -36,17 +39,16 @@ PGN_POSITION_RAPID = 129025
 PGN_COG_SOG_RAPID = 129026
 TWO_PI = 2.0 * math.pi
 
-HB_STATES = {0: "boot_up", 4: "stopped", 5: "operational", 127: "pre_operational"}
-NMT_COMMANDS = {1: "start", 2: "stop", 128: "pre_operational", 129: "reset_node", 130: "reset_communication"}
 MODES = {0: "init", 1: "ready", 2: "running", 3: "degraded", 4: "stopped", 5: "fault"}
 BEHAVIOURS = {0: "track", 1: "widen", 2: "raise", 3: "restore", 4: "bypass", 5: "hold", 255: "other"}
 COG_REFERENCES = {0: "true", 1: "magnetic", 2: "error", 3: "null"}
-# frame kind -> (DBC template, COB-ID base, word signal, value signal) of the word + value PDOs
-_WORD_PDOS: dict[str, tuple[str, int, str, str]] = {
-    "drive_command": ("DRIVE1_RPDO1", COB_RPDO1, "Controlword", "TargetTorque"),
-    "drive_status": ("DRIVE1_TPDO1", COB_TPDO1, "Statusword", "TorqueActual"),
-    "cylinder_command": ("LEG1_CYL1_RPDO1", COB_RPDO1, "Controlword", "TargetPosition"),
-    "cylinder_status": ("LEG1_CYL1_TPDO1", COB_TPDO1, "Statusword", "PositionActual"),
+_tpdo2_id = partial(tpdo_id, pdo=2)
+# frame kind -> (DBC template, COB-ID of a node, word signal, value signal) of the word + value PDOs
+_WORD_PDOS: dict[str, tuple[str, Callable[[int], int], str, str]] = {
+    "drive_command": ("DRIVE1_RPDO1", rpdo_id, "Controlword", "TargetTorque"),
+    "drive_status": ("DRIVE1_TPDO1", tpdo_id, "Statusword", "TorqueActual"),
+    "cylinder_command": ("LEG1_CYL1_RPDO1", rpdo_id, "Controlword", "TargetPosition"),
+    "cylinder_status": ("LEG1_CYL1_TPDO1", tpdo_id, "Statusword", "PositionActual"),
 }
 TEMPLATES = (
     "NMT",
@@ -244,32 +246,32 @@ class Codec:
             ),
         )
         drive_frames = (
-            (COB_RPDO1, "RPDO1", "drive_command"),
-            (COB_TPDO1, "TPDO1", "drive_status"),
-            (COB_TPDO2, "TPDO2", "drive_motion"),
-            (COB_EMCY, "EMCY", "emcy"),
-            (COB_HEARTBEAT, "HEARTBEAT", "heartbeat"),
+            (rpdo_id, "RPDO1", "drive_command"),
+            (tpdo_id, "TPDO1", "drive_status"),
+            (_tpdo2_id, "TPDO2", "drive_motion"),
+            (emcy_id, "EMCY", "emcy"),
+            (heartbeat_id, "HEARTBEAT", "heartbeat"),
         )
         for i, node in enumerate(cfg.drives.nodes, start=1):
-            for base, suffix, kind in drive_frames:
+            for cob_of, suffix, kind in drive_frames:
                 tpl = self._lay[f"DRIVE1_{suffix}"].message
                 add(
                     cfg.drives.bus,
-                    base + node,
+                    cob_of(node),
                     _Route(tpl, f"DRIVE{i}_{suffix}", kind, f"drive{i}", node, (i,)),
                 )
         cyl_frames = (
-            (COB_RPDO1, "RPDO1", "cylinder_command"),
-            (COB_TPDO1, "TPDO1", "cylinder_status"),
-            (COB_EMCY, "EMCY", "emcy"),
-            (COB_HEARTBEAT, "HEARTBEAT", "heartbeat"),
+            (rpdo_id, "RPDO1", "cylinder_command"),
+            (tpdo_id, "TPDO1", "cylinder_status"),
+            (emcy_id, "EMCY", "emcy"),
+            (heartbeat_id, "HEARTBEAT", "heartbeat"),
         )
         for li, leg in enumerate(cfg.cylinders.nodes, start=1):
             for ci, node in enumerate(leg, start=1):
-                for base, suffix, kind in cyl_frames:
+                for cob_of, suffix, kind in cyl_frames:
                     tpl = self._lay[f"LEG1_CYL1_{suffix}"].message
                     route = _Route(tpl, f"LEG{li}_CYL{ci}_{suffix}", kind, f"leg{li}.cyl{ci}", node, (li, ci))
-                    add(cfg.cylinders.bus, base + node, route)
+                    add(cfg.cylinders.bus, cob_of(node), route)
         for alias in cfg.aliases(cfg.ins.bus):
             self._ext[alias].update(
                 {
@@ -381,7 +383,7 @@ class Codec:
         d = self.cfg.drives
         p = lay.phys
         if kind in ("drive_command", "drive_status"):
-            _template, _cob, word, key = _WORD_PDOS[kind]
+            _template, _cob_of, word, key = _WORD_PDOS[kind]
             return {
                 word.lower(): raw[word],
                 "torque_nm": p(raw, key) / 1000.0 * d.rated_torque_nm,
@@ -394,14 +396,14 @@ class Codec:
                 "wheel_angle_rad": p(raw, "PositionActual") / self._inc_per_wheel_rad,
             }
         if kind in ("cylinder_command", "cylinder_status"):
-            _template, _cob, word, key = _WORD_PDOS[kind]
+            _template, _cob_of, word, key = _WORD_PDOS[kind]
             return {
                 word.lower(): raw[word],
                 "position_m": p(raw, key) / self.cfg.cylinders.increments_per_m,
             }
         if kind == "heartbeat":
             state = raw["NMTState"]
-            return {"state": state, "state_name": HB_STATES.get(state, "unknown")}
+            return {"state": state, "state_name": NMT_STATE_NAMES.get(state, "unknown")}
         if kind == "emcy":
             return {
                 "error_code": raw["ErrorCode"],
@@ -412,10 +414,10 @@ class Codec:
             return {}
         if kind == "nmt":
             cmd = raw["Command"]
-            if cmd not in NMT_COMMANDS:
+            if cmd not in NMT_COMMAND_NAMES:
                 self.errors["out_of_range"] += 1
                 return None
-            return {"command": cmd, "command_name": NMT_COMMANDS[cmd], "target_node": raw["NodeId"]}
+            return {"command": cmd, "command_name": NMT_COMMAND_NAMES[cmd], "target_node": raw["NodeId"]}
         if kind == "gateway_status":
             return self._status_si(raw, data)
         if kind == "ins_pva":
@@ -485,9 +487,9 @@ class Codec:
     def encode_nmt(self, command: int | str, node: int = 0) -> can.Message:
         """NMT node control; ``node`` 0 addresses all nodes."""
         lay = self._lay["NMT"]
-        cmd = _lookup(NMT_COMMANDS, command, "NMT command")
-        if cmd not in NMT_COMMANDS:
-            raise ValueError(f"NMT command {cmd} unknown; known: {NMT_COMMANDS}")
+        cmd = _lookup(NMT_COMMAND_NAMES, command, "NMT command")
+        if cmd not in NMT_COMMAND_NAMES:
+            raise ValueError(f"NMT command {cmd} unknown; known: {NMT_COMMAND_NAMES}")
         raw = {"Command": lay.raw("Command", cmd, "command"), "NodeId": lay.raw("NodeId", node, "node id")}
         return self._msg(COB_NMT, lay.encode(raw))
 
@@ -497,13 +499,13 @@ class Codec:
 
     def _encode_word_pdo(self, kind: str, node: int, word: int, value: float, what: str) -> can.Message:
         """RPDO1/TPDO1 of ``_WORD_PDOS[kind]``: a 16-bit control/status word plus one value in DBC units."""
-        template, cob, word_signal, value_signal = _WORD_PDOS[kind]
+        template, cob_of, word_signal, value_signal = _WORD_PDOS[kind]
         lay = self._lay[template]
         raw = {
             word_signal: self._word(word, word_signal.lower()),
             value_signal: lay.raw(value_signal, value, what),
         }
-        return self._msg(cob + node, lay.encode(raw))
+        return self._msg(cob_of(node), lay.encode(raw))
 
     def _permille(self, torque_nm: float) -> float:
         """N m at the motor shaft -> per mille of the rated torque (0x6071 / 0x6077 unit)."""
@@ -539,7 +541,7 @@ class Codec:
             ),
             "PositionActual": pos,
         }
-        return self._msg(COB_TPDO2 + node, lay.encode(raw))
+        return self._msg(_tpdo2_id(node), lay.encode(raw))
 
     def encode_cylinder_command(self, node: int, controlword: int, position_m: float) -> can.Message:
         """RPDO1: controlword + target position (m of elongation -> increments)."""
@@ -561,8 +563,8 @@ class Codec:
         """Heartbeat of ``node``: state 0/"boot_up", 4/"stopped", 5/"operational", 127/"pre_operational"."""
         self._any_node(node, "heartbeat")
         lay = self._lay["DRIVE1_HEARTBEAT"]
-        s = _lookup(HB_STATES, state, "heartbeat state")
-        return self._msg(COB_HEARTBEAT + node, lay.encode({"NMTState": lay.raw("NMTState", s, "state")}))
+        s = _lookup(NMT_STATE_NAMES, state, "heartbeat state")
+        return self._msg(heartbeat_id(node), lay.encode({"NMTState": lay.raw("NMTState", s, "state")}))
 
     def encode_emcy(
         self, node: int, error_code: int, error_register: int, manufacturer: int = 0
@@ -575,7 +577,7 @@ class Codec:
             "ErrorRegister": lay.raw("ErrorRegister", error_register, "error register"),
             "ManufacturerError": lay.raw("ManufacturerError", manufacturer, "manufacturer field"),
         }
-        return self._msg(COB_EMCY + node, lay.encode(raw))
+        return self._msg(emcy_id(node), lay.encode(raw))
 
     def encode_gateway_status(
         self, mode: str | int, gamma: int, behaviour: str | int, solve_s: float = 0.0, solver_ok: bool = True

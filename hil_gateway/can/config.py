@@ -12,20 +12,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil_gateway.can.cia402 import (
+    COB_NMT,
+    COB_SYNC,
+    NODE_ID_MAX,
+    NODE_ID_MIN,
+    emcy_id,
+    heartbeat_id,
+    rpdo_id,
+    tpdo_id,
+)
 from hil_gateway.resources import data_path
 
 N_WHEELS = 4
 N_LEGS = 4
 N_CYLINDERS = 6
 VELOCITY_UNITS = ("increments_per_second", "rpm")
-# CANopen function codes of the predefined connection set (CiA 301) the codec uses
-COB_NMT = 0x000
-COB_SYNC = 0x080
-COB_EMCY = 0x080
-COB_TPDO1 = 0x180
-COB_RPDO1 = 0x200
-COB_TPDO2 = 0x280
-COB_HEARTBEAT = 0x700
 
 
 class ConfigError(ValueError):
@@ -216,7 +218,7 @@ def validate(cfg: CanConfig) -> None:
     if len(d.nodes) != N_WHEELS:
         raise ConfigError(f"can.drives.nodes: expected {N_WHEELS} node ids (W1..W4), got {len(d.nodes)}")
     for i, n in enumerate(d.nodes):
-        _check_int(n, f"drives.nodes[{i}]", 1, 127)
+        _check_int(n, f"drives.nodes[{i}]", NODE_ID_MIN, NODE_ID_MAX)
     _check_pos(d.rated_torque_nm, "drives.rated_torque_nm")
     _check_pos(d.gear_ratio, "drives.gear_ratio")
     _check_int(d.encoder_increments_per_rev, "drives.encoder_increments_per_rev", 1, 2**31 - 1)
@@ -228,7 +230,7 @@ def validate(cfg: CanConfig) -> None:
         raise ConfigError(f"can.cylinders.nodes: expected {N_LEGS} lists of {N_CYLINDERS} node ids")
     for li, leg in enumerate(c.nodes):
         for ci, n in enumerate(leg):
-            _check_int(n, f"cylinders.nodes[{li}][{ci}]", 1, 127)
+            _check_int(n, f"cylinders.nodes[{li}][{ci}]", NODE_ID_MIN, NODE_ID_MAX)
     _check_pos(c.increments_per_m, "cylinders.increments_per_m")
     _check_pos(c.heartbeat_period_s, "cylinders.heartbeat_period_s")
     s = cfg.ins
@@ -277,15 +279,15 @@ def _check_unique_ids(cfg: CanConfig) -> None:
         claim(bus, COB_SYNC, "SYNC")
     claim(cfg.gateway.bus, cfg.gateway.status_id, "GATEWAY_STATUS")
     for bus, node, who in devices:
-        for base, what in (
-            (COB_EMCY, "EMCY"),
-            (COB_TPDO1, "TPDO1"),
-            (COB_RPDO1, "RPDO1"),
-            (COB_HEARTBEAT, "HB"),
+        for cob, what in (
+            (emcy_id(node), "EMCY"),
+            (tpdo_id(node, 1), "TPDO1"),
+            (rpdo_id(node, 1), "RPDO1"),
+            (heartbeat_id(node), "HB"),
         ):
-            claim(bus, base + node, f"{who} {what}")
+            claim(bus, cob, f"{who} {what}")
         if who.startswith("drive"):
-            claim(bus, COB_TPDO2 + node, f"{who} TPDO2")
+            claim(bus, tpdo_id(node, 2), f"{who} TPDO2")
 
 
 def _section(raw: dict[str, Any], key: str) -> dict[str, Any]:

@@ -32,6 +32,7 @@ from typing import Any
 import can
 import numpy as np
 
+from hil_gateway.can.cia402 import EmcyCode, tpdo_id
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import CanConfig
 
@@ -197,9 +198,9 @@ class PlantSide:
             d.drop_extended = True
         elif f.kind == "drive_silent" and d is not None:
             node = self.codec.drive_node(f.arg)
-            d.drop_ids |= {0x180 + node, 0x280 + node}
+            d.drop_ids |= {tpdo_id(node, 1), tpdo_id(node, 2)}
         elif f.kind == "drive_fault":
-            emu.drives[f.arg - 1].fault(0x2310)  # CiA 402: continuous over-current
+            emu.drives[f.arg - 1].fault(EmcyCode.CONTINUOUS_OVER_CURRENT)
         elif f.kind == "bad_crc":
             good = self.codec.encode_gateway_status("running", 0, "track")
             bad = can.Message(

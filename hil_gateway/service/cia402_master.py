@@ -1,69 +1,30 @@
 """CiA 402 / CANopen NMT master side: bring every node to OPERATION ENABLED, reset faults, disable.
 
-Statusword decoding and controlword commands follow CiA 402 (IEC 61800-7-201), "device control":
-the state is read from statusword bits 0-3, 5, 6; the transitions used are
-shutdown (0x06), switch on (0x07), enable operation (0x0F), disable voltage (0x00) and fault reset
-(rising edge of bit 7, 0x80). In cyclic synchronous modes the controlword travels in the node's RPDO,
-so the master only decides, per cycle, which controlword each node's RPDO carries.
-NMT (CiA 301): heartbeat state 0x05 operational, 0x7F pre-operational, 0x04 stopped, 0x00 boot-up;
-"start remote node" is command specifier 0x01.
+The protocol (states, statusword decoding, controlword values, NMT states) is ``hil_gateway.can.cia402``;
+this module only decides. Per CiA 402 (IEC 61800-7-201) "device control" the enable path is shutdown,
+switch on, enable operation (one step per cycle as the statusword confirms), disable is "disable
+operation" then shutdown, and a fault is reset by a rising edge of controlword bit 7. In cyclic synchronous
+modes the controlword travels in the node's RPDO, so the master only decides, per cycle, which controlword
+each node's RPDO carries. NMT (CiA 301): "start remote node" (broadcast) until every heartbeat reports
+OPERATIONAL.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from enum import StrEnum
 
-CW_DISABLE_VOLTAGE = 0x00
-CW_SHUTDOWN = 0x06
-CW_SWITCH_ON = 0x07  # also "disable operation" from OPERATION ENABLED
-CW_ENABLE_OPERATION = 0x0F
-CW_FAULT_RESET = 0x80
+from hil_gateway.can.cia402 import FAULT_STATES, Cia402State, Controlword, NmtState, state_from_statusword
 
-NMT_START = 0x01
-NMT_STATE_OPERATIONAL = 0x05
-
-
-class Cia402State(StrEnum):
-    """Power drive system states of CiA 402."""
-
-    NOT_READY_TO_SWITCH_ON = "not_ready_to_switch_on"
-    SWITCH_ON_DISABLED = "switch_on_disabled"
-    READY_TO_SWITCH_ON = "ready_to_switch_on"
-    SWITCHED_ON = "switched_on"
-    OPERATION_ENABLED = "operation_enabled"
-    QUICK_STOP_ACTIVE = "quick_stop_active"
-    FAULT_REACTION_ACTIVE = "fault_reaction_active"
-    FAULT = "fault"
-    UNKNOWN = "unknown"  # no statusword yet
-
-
-def state_from_statusword(statusword: int | None) -> Cia402State:
-    """Decode the CiA 402 state from a statusword (object 0x6041)."""
-    if statusword is None:
-        return Cia402State.UNKNOWN
-    sw = int(statusword)
-    if sw & 0x4F == 0x00:
-        return Cia402State.NOT_READY_TO_SWITCH_ON
-    if sw & 0x4F == 0x40:
-        return Cia402State.SWITCH_ON_DISABLED
-    if sw & 0x6F == 0x21:
-        return Cia402State.READY_TO_SWITCH_ON
-    if sw & 0x6F == 0x23:
-        return Cia402State.SWITCHED_ON
-    if sw & 0x6F == 0x27:
-        return Cia402State.OPERATION_ENABLED
-    if sw & 0x6F == 0x07:
-        return Cia402State.QUICK_STOP_ACTIVE
-    if sw & 0x4F == 0x0F:
-        return Cia402State.FAULT_REACTION_ACTIVE
-    if sw & 0x4F == 0x08:
-        return Cia402State.FAULT
-    return Cia402State.UNKNOWN
-
-
-FAULTY = (Cia402State.FAULT, Cia402State.FAULT_REACTION_ACTIVE)
+# Controlword that moves a node one step towards OPERATION ENABLED, per state (CiA 402 transitions 2, 3, 4;
+# QUICK STOP ACTIVE goes to SWITCH ON DISABLED first, transition 12). Other states: disable voltage.
+_ENABLE_STEP: dict[Cia402State, Controlword] = {
+    Cia402State.SWITCH_ON_DISABLED: Controlword.SHUTDOWN,
+    Cia402State.READY_TO_SWITCH_ON: Controlword.SWITCH_ON,
+    Cia402State.SWITCHED_ON: Controlword.ENABLE_OPERATION,
+    Cia402State.OPERATION_ENABLED: Controlword.ENABLE_OPERATION,
+    Cia402State.QUICK_STOP_ACTIVE: Controlword.DISABLE_VOLTAGE,
+}
 
 
 @dataclass
@@ -109,7 +70,7 @@ class Cia402Master:
         """True when an NMT 'start remote node' (broadcast) should be sent this cycle."""
         if not self.want_enabled:
             return False
-        pending = any(n.nmt_state != NMT_STATE_OPERATIONAL for n in self.nodes.values())
+        pending = any(n.nmt_state != NmtState.OPERATIONAL for n in self.nodes.values())
         if pending and (self._last_nmt_s is None or now_s - self._last_nmt_s >= self.nmt_retry_s):
             self._last_nmt_s = now_s
             return True
@@ -118,30 +79,26 @@ class Cia402Master:
     def request_fault_reset(self) -> None:
         """Reset every faulted node (a rising edge of controlword bit 7) on the next cycles."""
         for n in self.nodes.values():
-            if n.state in FAULTY and n.fault_reset_phase == 0:
+            if n.state in FAULT_STATES and n.fault_reset_phase == 0:
                 n.fault_reset_phase = 1
 
     def controlword(self, name: str) -> int:
         """The controlword node ``name``'s RPDO carries this cycle (advances the fault-reset edge)."""
         n = self.nodes[name]
         st = n.state
-        if n.fault_reset_phase == 1:
+        if n.fault_reset_phase == 1:  # bit 7 low first, so that the next cycle is a rising edge
             n.fault_reset_phase = 2
-            return CW_DISABLE_VOLTAGE
+            return Controlword.DISABLE_VOLTAGE
         if n.fault_reset_phase == 2:
             n.fault_reset_phase = 0
-            return CW_FAULT_RESET
+            return Controlword.FAULT_RESET
         if not self.want_enabled:
             if st is Cia402State.OPERATION_ENABLED:
-                return CW_SWITCH_ON  # disable operation -> SWITCHED ON
-            return CW_SHUTDOWN if st is not Cia402State.SWITCH_ON_DISABLED else CW_DISABLE_VOLTAGE
-        return {
-            Cia402State.SWITCH_ON_DISABLED: CW_SHUTDOWN,
-            Cia402State.READY_TO_SWITCH_ON: CW_SWITCH_ON,
-            Cia402State.SWITCHED_ON: CW_ENABLE_OPERATION,
-            Cia402State.OPERATION_ENABLED: CW_ENABLE_OPERATION,
-            Cia402State.QUICK_STOP_ACTIVE: CW_DISABLE_VOLTAGE,
-        }.get(st, CW_DISABLE_VOLTAGE)
+                return Controlword.DISABLE_OPERATION  # transition 5 -> SWITCHED ON
+            if st is Cia402State.SWITCH_ON_DISABLED:
+                return Controlword.DISABLE_VOLTAGE
+            return Controlword.SHUTDOWN
+        return _ENABLE_STEP.get(st, Controlword.DISABLE_VOLTAGE)
 
     @property
     def all_enabled(self) -> bool:
@@ -157,7 +114,7 @@ class Cia402Master:
 
     @property
     def faulted(self) -> list[str]:
-        return [n.name for n in self.nodes.values() if n.state in FAULTY]
+        return [n.name for n in self.nodes.values() if n.state in FAULT_STATES]
 
     def states(self) -> dict[str, str]:
         return {n.name: n.state.value for n in self.nodes.values()}

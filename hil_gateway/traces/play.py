@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import can
 from can.util import channel2int
 
+from hil_gateway.can.cia402 import COB_NMT, COB_SYNC, emcy_id, heartbeat_id, rpdo_id, tpdo_id
 from hil_gateway.traces.progress import Progress
 
 SEND_TIMEOUT_S = 0.1  # a full transmit queue gets this long to drain before the frame counts as refused, s
@@ -182,16 +183,18 @@ class DeviceOfFrame:
     """
 
     def __init__(self, can_cfg) -> None:
-        from hil_gateway.can.config import COB_EMCY, COB_HEARTBEAT, COB_RPDO1, COB_TPDO1, COB_TPDO2
-
-        self._std: dict[int, str] = {0x000: "gateway", 0x080: "gateway", can_cfg.gateway.status_id: "gateway"}
+        self._std: dict[int, str] = {
+            COB_NMT: "gateway",
+            COB_SYNC: "gateway",
+            can_cfg.gateway.status_id: "gateway",
+        }
         nodes = {f"drive{i + 1}": n for i, n in enumerate(can_cfg.drives.nodes)}
         for li, leg in enumerate(can_cfg.cylinders.nodes):
             for ci, n in enumerate(leg):
                 nodes[f"leg{li + 1}.cyl{ci + 1}"] = n
         for dev, n in nodes.items():
-            for cob in (COB_EMCY, COB_TPDO1, COB_RPDO1, COB_TPDO2, COB_HEARTBEAT):
-                self._std[cob + n] = dev
+            for cob in (emcy_id(n), tpdo_id(n, 1), rpdo_id(n, 1), tpdo_id(n, 2), heartbeat_id(n)):
+                self._std[cob] = dev
         self._ins_sa = can_cfg.ins.source_address
 
     def __call__(self, msg: can.Message) -> str | None:

@@ -8,16 +8,12 @@ import numpy as np
 import pytest
 
 from hil_gateway.can.buses import CanBuses
+from hil_gateway.can.cia402 import Controlword
 from hil_gateway.can.config import config_from_dict
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient, model_prediction
-from plant_emulator.cia402 import (
-    CONTROLWORD_ENABLE_OPERATION,
-    CONTROLWORD_FAULT_RESET,
-    CONTROLWORD_SHUTDOWN,
-)
 from plant_emulator.emulator import Emulator, EmulatorConfig, EmulatorConfigError
 
 PARAMS = load_robot_params()
@@ -76,7 +72,7 @@ def test_torque_makes_velocity_rise_as_the_model_predicts(bench):
     speeds = []
     for _ in range(25):
         for w in range(1, 5):
-            client.drive(w, CONTROLWORD_ENABLE_OPERATION, torque)
+            client.drive(w, Controlword.ENABLE_OPERATION, torque)
         got = client.sync(["DRIVE1_TPDO2", "DRIVE1_TPDO1"])
         speeds.append(got["DRIVE1_TPDO2"].signals["wheel_speed_radps"])
         assert got["DRIVE1_TPDO1"].signals["torque_nm"] == pytest.approx(torque, abs=0.005)
@@ -95,7 +91,7 @@ def test_rpdo_timeout_faults_the_drive_and_drops_torque(bench):
     enable_drives(client)
     for _ in range(5):
         for w in range(1, 5):
-            client.drive(w, CONTROLWORD_ENABLE_OPERATION, 3.0)
+            client.drive(w, Controlword.ENABLE_OPERATION, 3.0)
         got = client.sync(["DRIVE2_TPDO1"])
     assert got["DRIVE2_TPDO1"].signals["torque_nm"] == pytest.approx(3.0, abs=0.005)
     states = []
@@ -110,7 +106,7 @@ def test_rpdo_timeout_faults_the_drive_and_drops_torque(bench):
     assert emcy and emcy[0].signals["error_code"] == 0x8250
     assert emu.physics.motor_torque_nm.tolist() == [0.0] * 4
     # fault reset brings it back to SWITCH ON DISABLED
-    client.drive(2, CONTROLWORD_FAULT_RESET, 0.0)
+    client.drive(2, Controlword.FAULT_RESET, 0.0)
     got = client.sync(["DRIVE2_TPDO1"])
     assert got["DRIVE2_TPDO1"].signals["statusword"] & 0x4F == 0x40
     emcy = [
@@ -139,14 +135,14 @@ def test_cylinder_moves_at_the_velocity_limit_and_stops_at_the_stroke(bench):
     client.pump = lambda: emu2.poll(0.0)
     client.nmt("start")
     tp = [f"LEG1_CYL{c}_TPDO1" for c in range(1, 7)]
-    for cw in (CONTROLWORD_SHUTDOWN, CONTROLWORD_ENABLE_OPERATION):
+    for cw in (Controlword.SHUTDOWN, Controlword.ENABLE_OPERATION):
         for c in range(1, 7):
             client.cylinder(1, c, cw, 0.0)
         client.sync(tp)
     pos = []
     for _ in range(25):
         for c in range(1, 7):
-            client.cylinder(1, c, CONTROLWORD_ENABLE_OPERATION, 0.2)  # beyond the 0.06 m stroke
+            client.cylinder(1, c, Controlword.ENABLE_OPERATION, 0.2)  # beyond the 0.06 m stroke
         got = client.sync(tp)
         pos.append([got[n].signals["position_m"] for n in tp])
     pos = np.array(pos)
@@ -163,7 +159,7 @@ def test_inspvacmp_reports_the_plant_pose(bench):
     enable_drives(client)
     for _ in range(20):
         for w in range(1, 5):
-            client.drive(w, CONTROLWORD_ENABLE_OPERATION, 1.0)
+            client.drive(w, Controlword.ENABLE_OPERATION, 1.0)
         client.sync(["DRIVE1_TPDO1"])
     client.collect()
     last = {d.frame: d for d in client.received}
@@ -236,7 +232,7 @@ def test_realtime_clock_follows_the_wall_clock(bench):
 
 def test_pdos_only_in_nmt_operational(bench):
     emu, client = bench
-    client.drive(1, CONTROLWORD_SHUTDOWN, 0.0)  # pre-operational: ignored
+    client.drive(1, Controlword.SHUTDOWN, 0.0)  # pre-operational: ignored
     with pytest.raises(TimeoutError):
         client.sync(["DRIVE1_TPDO1"], timeout_s=0.3)  # and no TPDOs
     assert emu.stats["rpdo_ignored_not_operational"] == 1
@@ -272,9 +268,9 @@ def _lockstep_run(k: int) -> list[tuple]:
         out = []
         for j in range(15):
             for w in range(1, 5):
-                client.drive(w, CONTROLWORD_ENABLE_OPERATION, 1.0 + 0.5 * w + 0.1 * j)
+                client.drive(w, Controlword.ENABLE_OPERATION, 1.0 + 0.5 * w + 0.1 * j)
             for c in range(1, 7):
-                client.cylinder(3, c, CONTROLWORD_ENABLE_OPERATION, 0.01 * j)
+                client.cylinder(3, c, Controlword.ENABLE_OPERATION, 0.01 * j)
             got = client.sync(["DRIVE4_TPDO2", "INSPVACMP"])
             out.append(
                 (got["DRIVE4_TPDO2"].signals["wheel_speed_radps"], got["INSPVACMP"].signals["latitude_deg"])

@@ -4,29 +4,22 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from plant_emulator.cia402 import (
-    _STATE_BITS,
-    CONTROLWORD_DISABLE_VOLTAGE,
-    CONTROLWORD_ENABLE_OPERATION,
-    CONTROLWORD_FAULT_RESET,
-    CONTROLWORD_QUICK_STOP,
-    CONTROLWORD_SHUTDOWN,
-    CONTROLWORD_SWITCH_ON,
-    Cia402StateMachine,
-    Command,
-    DriveState,
+from hil_gateway.can.cia402 import (
+    Cia402State,
+    Controlword,
     NmtState,
-    NmtStateMachine,
     decode_controlword,
+    state_from_statusword,
 )
+from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine
 
-S = DriveState
+S = Cia402State
 
 
 def enabled() -> Cia402StateMachine:
     sm = Cia402StateMachine()
     sm.power_up()
-    for cw in (CONTROLWORD_SHUTDOWN, CONTROLWORD_SWITCH_ON, CONTROLWORD_ENABLE_OPERATION):
+    for cw in (Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION):
         sm.apply_controlword(cw)
     return sm
 
@@ -38,13 +31,13 @@ def test_power_up_sequence_reaches_operation_enabled_with_standard_statuswords()
     sm.power_up()
     assert sm.state is S.SWITCH_ON_DISABLED
     assert sm.statusword() & 0x4F == 0x40
-    sm.apply_controlword(CONTROLWORD_SHUTDOWN)
+    sm.apply_controlword(Controlword.SHUTDOWN)
     assert sm.state is S.READY_TO_SWITCH_ON
     assert sm.statusword() & 0x6F == 0x21
-    sm.apply_controlword(CONTROLWORD_SWITCH_ON)
+    sm.apply_controlword(Controlword.SWITCH_ON)
     assert sm.state is S.SWITCHED_ON
     assert sm.statusword() & 0x6F == 0x23
-    sm.apply_controlword(CONTROLWORD_ENABLE_OPERATION)
+    sm.apply_controlword(Controlword.ENABLE_OPERATION)
     assert sm.state is S.OPERATION_ENABLED
     assert sm.operation_enabled
     assert sm.statusword() & 0x6F == 0x27
@@ -54,25 +47,25 @@ def test_power_up_sequence_reaches_operation_enabled_with_standard_statuswords()
 def test_enable_operation_is_ignored_from_switch_on_disabled():
     sm = Cia402StateMachine()
     sm.power_up()
-    sm.apply_controlword(CONTROLWORD_ENABLE_OPERATION)
+    sm.apply_controlword(Controlword.ENABLE_OPERATION)
     assert sm.state is S.SWITCH_ON_DISABLED
 
 
 def test_ready_to_switch_on_accepts_switch_on_plus_enable_directly():
     sm = Cia402StateMachine()
     sm.power_up()
-    sm.apply_controlword(CONTROLWORD_SHUTDOWN)
-    sm.apply_controlword(CONTROLWORD_ENABLE_OPERATION)
+    sm.apply_controlword(Controlword.SHUTDOWN)
+    sm.apply_controlword(Controlword.ENABLE_OPERATION)
     assert sm.state is S.OPERATION_ENABLED
 
 
 @pytest.mark.parametrize(
     "cw, expected",
     [
-        (CONTROLWORD_SWITCH_ON, S.SWITCHED_ON),  # 5 disable operation
-        (CONTROLWORD_SHUTDOWN, S.READY_TO_SWITCH_ON),  # 8
-        (CONTROLWORD_DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),  # 9
-        (CONTROLWORD_QUICK_STOP, S.QUICK_STOP_ACTIVE),  # 11
+        (Controlword.SWITCH_ON, S.SWITCHED_ON),  # 5 disable operation
+        (Controlword.SHUTDOWN, S.READY_TO_SWITCH_ON),  # 8
+        (Controlword.DISABLE_VOLTAGE, S.SWITCH_ON_DISABLED),  # 9
+        (Controlword.QUICK_STOP, S.QUICK_STOP_ACTIVE),  # 11
     ],
 )
 def test_leaving_operation_enabled(cw, expected):
@@ -84,12 +77,12 @@ def test_leaving_operation_enabled(cw, expected):
 
 def test_quick_stop_statusword_and_exits():
     sm = enabled()
-    sm.apply_controlword(CONTROLWORD_QUICK_STOP)
+    sm.apply_controlword(Controlword.QUICK_STOP)
     assert sm.statusword() & 0x6F == 0x07
-    sm.apply_controlword(CONTROLWORD_ENABLE_OPERATION)  # 16
+    sm.apply_controlword(Controlword.ENABLE_OPERATION)  # 16
     assert sm.state is S.OPERATION_ENABLED
-    sm.apply_controlword(CONTROLWORD_QUICK_STOP)
-    sm.apply_controlword(CONTROLWORD_DISABLE_VOLTAGE)  # 12
+    sm.apply_controlword(Controlword.QUICK_STOP)
+    sm.apply_controlword(Controlword.DISABLE_VOLTAGE)  # 12
     assert sm.state is S.SWITCH_ON_DISABLED
 
 
@@ -100,29 +93,29 @@ def test_fault_and_fault_reset_on_rising_edge_only():
     assert sm.error_code == 0x8250
     assert sm.statusword() & 0x4F == 0x08
     assert not sm.powered
-    sm.apply_controlword(CONTROLWORD_ENABLE_OPERATION)  # ignored in FAULT
+    sm.apply_controlword(Controlword.ENABLE_OPERATION)  # ignored in FAULT
     assert sm.state is S.FAULT
-    sm.apply_controlword(CONTROLWORD_FAULT_RESET)  # rising edge -> 15
+    sm.apply_controlword(Controlword.FAULT_RESET)  # rising edge -> 15
     assert sm.state is S.SWITCH_ON_DISABLED
     assert sm.error_code == 0
     sm.raise_fault(0x1000)
-    sm.apply_controlword(CONTROLWORD_FAULT_RESET)  # bit 7 still high: no edge
+    sm.apply_controlword(Controlword.FAULT_RESET)  # bit 7 still high: no edge
     assert sm.state is S.FAULT
     sm.apply_controlword(0)
-    sm.apply_controlword(CONTROLWORD_FAULT_RESET)
+    sm.apply_controlword(Controlword.FAULT_RESET)
     assert sm.state is S.SWITCH_ON_DISABLED
 
 
 def test_decode_controlword_table():
-    assert decode_controlword(0x06) is Command.SHUTDOWN
-    assert decode_controlword(0x07) is Command.SWITCH_ON
-    assert decode_controlword(0x0F) is Command.SWITCH_ON_ENABLE_OPERATION
-    assert decode_controlword(0x00) is Command.DISABLE_VOLTAGE
-    assert decode_controlword(0x0D) is Command.DISABLE_VOLTAGE  # bit 1 low wins
-    assert decode_controlword(0x02) is Command.QUICK_STOP
-    assert decode_controlword(0x0B) is Command.QUICK_STOP
-    assert decode_controlword(0x80, 0x00) is Command.FAULT_RESET
-    assert decode_controlword(0x8F, 0x80) is Command.NONE
+    assert decode_controlword(0x06) is Controlword.SHUTDOWN
+    assert decode_controlword(0x07) is Controlword.SWITCH_ON
+    assert decode_controlword(0x0F) is Controlword.ENABLE_OPERATION
+    assert decode_controlword(0x00) is Controlword.DISABLE_VOLTAGE
+    assert decode_controlword(0x0D) is Controlword.DISABLE_VOLTAGE  # bit 1 low wins
+    assert decode_controlword(0x02) is Controlword.QUICK_STOP
+    assert decode_controlword(0x0B) is Controlword.QUICK_STOP
+    assert decode_controlword(0x80, 0x00) is Controlword.FAULT_RESET
+    assert decode_controlword(0x8F, 0x80) is None
 
 
 def test_nmt_states_and_pdo_gate():
@@ -160,8 +153,7 @@ def test_any_command_sequence_keeps_a_valid_statusword(seq):
         else:
             sm.apply_controlword(cw)
         sw = sm.statusword()
-        mask = 0x4F if sm.state in (S.NOT_READY_TO_SWITCH_ON, S.SWITCH_ON_DISABLED, S.FAULT) else 0x6F
-        assert sw & mask == _STATE_BITS[sm.state] & mask
+        assert state_from_statusword(sw) is sm.state  # the gateway's decoder reads the slave's state
         assert (sw & 0x4F == 0x07 or sw & 0x6F == 0x27) == (
             sm.state in (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE)
         )

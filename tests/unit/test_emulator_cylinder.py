@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from plant_emulator.cia402 import CONTROLWORD_ENABLE_OPERATION, CONTROLWORD_SHUTDOWN, DriveState
+from hil_gateway.can.cia402 import Cia402State, Controlword
 from plant_emulator.cylinder import CylinderConfig, CylinderDrive, follow_target
 
 
@@ -32,13 +32,13 @@ def test_cylinder_drive_commands_only_when_enabled_and_holds_otherwise():
         node_id=10, leg=1, index=1, config=CylinderConfig(stroke_min_m=-0.05, stroke_max_m=0.05)
     )
     c.nmt_command(0x01, 10)
-    c.receive_rpdo(CONTROLWORD_SHUTDOWN, 0.03, 0.0)
+    c.receive_rpdo(Controlword.SHUTDOWN, 0.03, 0.0)
     c.sync(actual_m=0.002)
     assert c.target_m == 0.0  # not enabled: holds its power-on position
-    c.receive_rpdo(CONTROLWORD_ENABLE_OPERATION, 0.03, 0.0)
+    c.receive_rpdo(Controlword.ENABLE_OPERATION, 0.03, 0.0)
     c.sync(actual_m=0.002)
     assert c.target_m == 0.03
-    c.receive_rpdo(CONTROLWORD_SHUTDOWN, 0.03, 0.0)
+    c.receive_rpdo(Controlword.SHUTDOWN, 0.03, 0.0)
     c.sync(actual_m=0.012)
     assert c.target_m == 0.012  # holds where it was
 
@@ -47,10 +47,10 @@ def test_cylinder_status_bits_and_quantisation():
     cfg = CylinderConfig(stroke_min_m=-0.05, stroke_max_m=0.05, position_resolution_m=1e-4)
     c = CylinderDrive(node_id=10, leg=1, index=1, config=cfg)
     c.nmt_command(0x01, 0)
-    c.receive_rpdo(CONTROLWORD_ENABLE_OPERATION, 0.2, 0.0)
-    c.receive_rpdo(CONTROLWORD_SHUTDOWN, 0.2, 0.0)
+    c.receive_rpdo(Controlword.ENABLE_OPERATION, 0.2, 0.0)
+    c.receive_rpdo(Controlword.SHUTDOWN, 0.2, 0.0)
     c.sync(0.0)
-    c.receive_rpdo(CONTROLWORD_ENABLE_OPERATION, 0.2, 0.0)
+    c.receive_rpdo(Controlword.ENABLE_OPERATION, 0.2, 0.0)
     c.sync(0.0)
     tp = c.sample(0.01234)
     assert tp.position_actual_m == pytest.approx(0.0123)
@@ -62,12 +62,12 @@ def test_cylinder_status_bits_and_quantisation():
 def test_cylinder_timeout_faults_and_holds():
     c = CylinderDrive(node_id=10, leg=1, index=1, config=CylinderConfig(rpdo_timeout_s=0.05))
     c.nmt_command(0x01, 0)
-    c.receive_rpdo(CONTROLWORD_SHUTDOWN, 0.01, 0.0)
+    c.receive_rpdo(Controlword.SHUTDOWN, 0.01, 0.0)
     c.sync(0.0)
-    c.receive_rpdo(CONTROLWORD_ENABLE_OPERATION, 0.01, 0.0)
+    c.receive_rpdo(Controlword.ENABLE_OPERATION, 0.01, 0.0)
     c.sync(0.0)
     assert c.check_timeout(0.1, actual_m=0.004) is True
-    assert c.sm.state is DriveState.FAULT
+    assert c.sm.state is Cia402State.FAULT
     assert c.target_m == 0.004
 
 

@@ -6,8 +6,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from plant_emulator.cia402 import CONTROLWORD_ENABLE_OPERATION, CONTROLWORD_SHUTDOWN, DriveState
-from plant_emulator.drive import EMCY_RPDO_TIMEOUT, DriveConfig, WheelDrive
+from hil_gateway.can.cia402 import Cia402State, Controlword, EmcyCode
+from plant_emulator.drive import DriveConfig, WheelDrive
 
 
 def operational(**cfg) -> WheelDrive:
@@ -17,24 +17,24 @@ def operational(**cfg) -> WheelDrive:
 
 
 def enable(d: WheelDrive, t: float = 0.0, torque: float = 0.0) -> None:
-    for cw in (CONTROLWORD_SHUTDOWN, CONTROLWORD_ENABLE_OPERATION):
+    for cw in (Controlword.SHUTDOWN, Controlword.ENABLE_OPERATION):
         d.receive_rpdo(cw, torque, t)
         d.sync()
 
 
 def test_no_pdo_before_nmt_start():
     d = WheelDrive(node_id=1)
-    assert d.receive_rpdo(CONTROLWORD_SHUTDOWN, 1.0, 0.0) is False
+    assert d.receive_rpdo(Controlword.SHUTDOWN, 1.0, 0.0) is False
     d.sync()
-    assert d.sm.state is DriveState.SWITCH_ON_DISABLED
+    assert d.sm.state is Cia402State.SWITCH_ON_DISABLED
 
 
 def test_torque_applied_only_when_operation_enabled():
     d = operational()
-    d.receive_rpdo(CONTROLWORD_SHUTDOWN, 5.0, 0.0)
+    d.receive_rpdo(Controlword.SHUTDOWN, 5.0, 0.0)
     d.sync()
     assert d.update(0.01) == 0.0
-    d.receive_rpdo(CONTROLWORD_ENABLE_OPERATION, 5.0, 0.0)
+    d.receive_rpdo(Controlword.ENABLE_OPERATION, 5.0, 0.0)
     assert d.update(0.01) == 0.0  # RPDO buffered until SYNC
     d.sync()
     assert d.update(0.001) > 0.0
@@ -47,7 +47,7 @@ def test_saturation_and_rate_limit():
     assert out[0] == pytest.approx(1.0)
     assert out[4] == pytest.approx(5.0)
     assert max(out) == pytest.approx(10.0)  # saturated
-    d.receive_rpdo(CONTROLWORD_ENABLE_OPERATION, -10.0, 0.0)
+    d.receive_rpdo(Controlword.ENABLE_OPERATION, -10.0, 0.0)
     d.sync()
     assert d.update(0.001) == pytest.approx(9.0)
 
@@ -57,7 +57,7 @@ def test_disable_drops_torque_at_once():
     enable(d, torque=8.0)
     for _ in range(20):
         d.update(0.001)
-    d.receive_rpdo(CONTROLWORD_SHUTDOWN, 8.0, 0.02)
+    d.receive_rpdo(Controlword.SHUTDOWN, 8.0, 0.02)
     d.sync()
     assert d.update(0.001) == 0.0
 
@@ -82,8 +82,8 @@ def test_rpdo_timeout_faults_and_zeroes_torque():
     assert d.check_timeout(0.04) is False
     assert d.torque_actual_nm > 0
     assert d.check_timeout(0.051) is True
-    assert d.sm.state is DriveState.FAULT
-    assert d.sm.error_code == EMCY_RPDO_TIMEOUT
+    assert d.sm.state is Cia402State.FAULT
+    assert d.sm.error_code == EmcyCode.RPDO_TIMEOUT
     assert d.torque_actual_nm == 0.0
     assert d.update(0.001) == 0.0
     assert d.sample(0.06).statusword & 0x4F == 0x08
@@ -92,7 +92,7 @@ def test_rpdo_timeout_faults_and_zeroes_torque():
 
 def test_no_timeout_while_disabled():
     d = operational(rpdo_timeout_s=0.05)
-    d.receive_rpdo(CONTROLWORD_SHUTDOWN, 0.0, 0.0)
+    d.receive_rpdo(Controlword.SHUTDOWN, 0.0, 0.0)
     d.receive_rpdo(0x00, 0.0, 0.0)  # disable voltage -> stays switch on disabled
     d.sync()
     assert d.check_timeout(10.0) is False

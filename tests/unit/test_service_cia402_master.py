@@ -4,16 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from hil_gateway.service.cia402_master import (
-    CW_DISABLE_VOLTAGE,
-    CW_ENABLE_OPERATION,
-    CW_FAULT_RESET,
-    CW_SHUTDOWN,
-    CW_SWITCH_ON,
-    Cia402Master,
-    Cia402State,
-    state_from_statusword,
-)
+from hil_gateway.can.cia402 import Cia402State, Controlword, state_from_statusword
+from hil_gateway.service.cia402_master import Cia402Master
 
 S = Cia402State
 
@@ -86,7 +78,7 @@ def test_enable_sequence_reaches_operation_enabled_in_three_cycles():
     drives = {f"drive{i}": ModelDrive() for i in range(1, 5)}
     m = Cia402Master.for_nodes([(n, i + 1) for i, n in enumerate(drives)])
     seq = [_cycle(m, drives)[0] for _ in range(3)]
-    assert seq == [CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE_OPERATION]
+    assert seq == [Controlword.SHUTDOWN, Controlword.SWITCH_ON, Controlword.ENABLE_OPERATION]
     for d in drives.values():
         m.on_statusword("drive1", d.statusword)
     assert all(d.state is S.OPERATION_ENABLED for d in drives.values())
@@ -105,7 +97,7 @@ def test_fault_reset_is_a_rising_edge_then_re_enables():
     assert drives["drive2"].state is S.FAULT  # no reset without being told
     m.request_fault_reset()
     cws = [_cycle(m, drives)[1] for _ in range(2)]
-    assert cws == [CW_DISABLE_VOLTAGE, CW_FAULT_RESET]
+    assert cws == [Controlword.DISABLE_VOLTAGE, Controlword.FAULT_RESET]
     for _ in range(4):
         _cycle(m, drives)
     assert m.all_enabled

@@ -16,12 +16,12 @@ import numpy as np
 import pytest
 
 from hil_gateway.can.buses import CanBuses
+from hil_gateway.can.cia402 import Controlword
 from hil_gateway.can.config import load_can_config
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient, model_prediction
-from plant_emulator.cia402 import CONTROLWORD_ENABLE_OPERATION, CONTROLWORD_SHUTDOWN
 from plant_emulator.cli import override_buses
 from plant_emulator.ins import DEFAULT_GPS_EPOCH_S, SECONDS_PER_WEEK
 
@@ -83,7 +83,7 @@ def test_drive_state_machine_torque_velocity_and_ins_pose(emu: Running) -> None:
     speeds, torques = [], []
     for _ in range(25):
         for w in range(1, 5):
-            c.drive(w, CONTROLWORD_ENABLE_OPERATION, 2.0)
+            c.drive(w, Controlword.ENABLE_OPERATION, 2.0)
         got = c.sync(DRIVE_TPDOS)
         speeds.append(got["DRIVE1_TPDO2"].signals["wheel_speed_radps"])
         torques.append(got["DRIVE4_TPDO1"].signals["torque_nm"])
@@ -114,7 +114,7 @@ def test_rpdo_timeout_faults_the_drive_and_torque_drops_to_zero(emu: Running) ->
     enable_drives(c)
     for _ in range(5):
         for w in range(1, 5):
-            c.drive(w, CONTROLWORD_ENABLE_OPERATION, 3.0)
+            c.drive(w, Controlword.ENABLE_OPERATION, 3.0)
         got = c.sync(DRIVE_TPDOS)
     assert got["DRIVE3_TPDO1"].signals["torque_nm"] == pytest.approx(3.0, abs=0.005)
     seen = []
@@ -135,7 +135,7 @@ def test_cylinder_moves_at_the_velocity_limit_and_stops_at_the_stroke(emu: Runni
     c = emu.client
     c.nmt("start")
     tp = [f"LEG2_CYL{k}_TPDO1" for k in range(1, 7)]
-    for cw in (CONTROLWORD_SHUTDOWN, CONTROLWORD_ENABLE_OPERATION):
+    for cw in (Controlword.SHUTDOWN, Controlword.ENABLE_OPERATION):
         for k in range(1, 7):
             c.cylinder(2, k, cw, 0.0)
         c.sync(tp)
@@ -146,7 +146,7 @@ def test_cylinder_moves_at_the_velocity_limit_and_stops_at_the_stroke(emu: Runni
     t0 = time.monotonic()
     for _ in range(n):
         for k in range(1, 7):
-            c.cylinder(2, k, CONTROLWORD_ENABLE_OPERATION, stroke + 0.2)  # beyond the stroke
+            c.cylinder(2, k, Controlword.ENABLE_OPERATION, stroke + 0.2)  # beyond the stroke
         got = c.sync(tp)
         pos.append([got[name].signals["position_m"] for name in tp])
     wall = time.monotonic() - t0
@@ -172,7 +172,7 @@ def test_candump_log_decodes_with_cantools_and_our_dbc(vcan0: str, vcan1: str, t
         enable_drives(r.client)
         for _ in range(10):
             for w in range(1, 5):
-                r.client.drive(w, CONTROLWORD_ENABLE_OPERATION, 1.5)
+                r.client.drive(w, Controlword.ENABLE_OPERATION, 1.5)
             got = r.client.sync(DRIVE_TPDOS)
         r.stop()
     finally:
