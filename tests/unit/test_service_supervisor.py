@@ -87,3 +87,82 @@ def test_operator_stop_and_resume():
     assert s.update(_obs(2.02)) is Mode.RUNNING
     modes = [m for _, m, _ in s.events]
     assert modes == ["running", "safe_stop", "running"]
+
+
+# ---- motion supervision and resume authority -------------------------------------------------------
+from hil_gateway.service.supervisor import MotionObservation  # noqa: E402
+
+
+def _moving(t, **motion):
+    return Observation(t, {"ins": 0.0, "drive1": 0.0}, TIMEOUTS, True, motion=MotionObservation(**motion))
+
+
+def _running_under_mpc() -> Supervisor:
+    s = Supervisor()
+    assert s.update(_moving(0.0)) is Mode.RUNNING
+    return s
+
+
+def test_each_motion_cause_stops_a_running_robot():
+    cases = {
+        "tracking_error": {"position_error_m": 0.6},
+        "lag": {"lag_m": 3.5},
+        "plan": {"consecutive_fallbacks": 15},
+        "estimate": {"estimate_ok": False},
+    }
+    for cause, motion in cases.items():
+        s = _running_under_mpc()
+        assert s.update(_moving(0.02, **motion)) is Mode.SAFE_STOP, cause
+        assert s.stop_reasons == [cause]
+    s = _running_under_mpc()
+    assert s.update(_moving(0.02, yaw_error_rad=math.radians(25))) is Mode.SAFE_STOP
+    s = _running_under_mpc()
+    assert s.update(_moving(0.02, position_std_m=0.8)) is Mode.SAFE_STOP and s.stop_reasons == ["estimate"]
+
+
+def test_figures_within_bounds_or_unknown_do_not_stop():
+    s = _running_under_mpc()
+    for k in range(1, 50):
+        assert s.update(_moving(0.02 * k, position_error_m=0.1, lag_m=0.5, max_abs_slip=0.1)) is Mode.RUNNING
+    assert s.update(_moving(1.0)) is Mode.RUNNING  # all NaN: nothing judged
+
+
+def test_slip_must_be_sustained():
+    s = _running_under_mpc()
+    t = 0.0
+    for _ in range(20):  # 0.4 s above the bound, then a good cycle: no stop
+        t += 0.02
+        assert s.update(_moving(t, max_abs_slip=0.9)) is Mode.RUNNING
+    t += 0.02
+    assert s.update(_moving(t, max_abs_slip=0.1)) is Mode.RUNNING
+    modes = []
+    for _ in range(30):
+        t += 0.02
+        modes.append(s.update(_moving(t, max_abs_slip=0.9)))
+    assert modes[-1] is Mode.SAFE_STOP and s.stop_reasons == ["slip"]
+    assert modes.index(Mode.SAFE_STOP) >= 24  # 0.5 s of sustained slip, not earlier
+
+
+def test_resume_sent_while_running_is_refused_and_cannot_clear_a_later_stop():
+    s = _running_under_mpc()
+    assert s.request_resume(0.5) is False and s.resumes_refused == 1
+    assert s.update(_moving(0.6, position_error_m=1.0)) is Mode.SAFE_STOP
+    for k in range(1, 100):  # causes gone, the old resume would still be "in its window"
+        assert s.update(_moving(0.6 + 0.02 * k)) is Mode.SAFE_STOP
+    assert s.request_resume(3.0) is True
+    assert s.update(_moving(3.02)) is Mode.RUNNING and s.resumes == 1
+
+
+def test_a_resume_before_the_stop_is_refused():
+    s = _running_under_mpc()
+    s.update(_moving(1.0, lag_m=10.0))
+    assert s.mode is Mode.SAFE_STOP and s.stopped_at_s == 1.0
+    assert s.request_resume(0.9) is False  # stamped before the stop
+    assert s.update(_moving(1.02)) is Mode.SAFE_STOP
+
+
+def test_events_are_a_bounded_ring():
+    s = Supervisor(SupervisorConfig(events_kept=10))
+    for k in range(100):
+        s.request_resume(float(k))  # refused: each one is an event
+    assert len(s.events) == 10 and s.events[-1][0] == 99.0
