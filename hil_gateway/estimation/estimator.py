@@ -37,6 +37,11 @@ class InsSample:
         vel_north_mps, vel_east_mps: velocity, m/s.
         azimuth_rad: heading, clockwise from north, rad.
         azimuth_rate_radps: heading rate, clockwise positive, rad/s (None if not available).
+        measured_t_s: service clock of the solution's measurement (its GNSS time, mapped by
+            ``gnss_clock.GnssClock``), s; None if unknown. ``StateEstimator`` ignores it; the Kalman
+            estimator fuses the sample at this time (latency compensation).
+        ins_status: NovAtel INS status enumeration (3 = INS_SOLUTION_GOOD), None if not known.
+        position_type: NovAtel position type enumeration (56 = INS_RTKFIXED), None if not known.
     """
 
     t_s: float
@@ -47,6 +52,9 @@ class InsSample:
     vel_east_mps: float
     azimuth_rad: float
     azimuth_rate_radps: float | None = None
+    measured_t_s: float | None = None
+    ins_status: int | None = None
+    position_type: int | None = None
 
 
 @dataclass(frozen=True)
