@@ -19,14 +19,22 @@ import gc
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
+
+from hil_gateway.errors import ConfigError, HilError
+from hil_gateway.tomlconf import Table
 
 MCL_CURRENT = 1  # <sys/mman.h>
 MCL_FUTURE = 2
 
 
-class RtError(RuntimeError):
+class RtError(HilError, RuntimeError):
     """A real-time knob marked required could not be applied (the message lists which and why)."""
+
+
+class RtConfigError(ConfigError):
+    """A bad value in the ``[rt]`` table."""
 
 
 @dataclass(frozen=True)
@@ -76,30 +84,21 @@ class RtReport:
         return [r.line() for r in self.results]
 
 
-def rt_config_from_dict(raw: dict[str, Any] | None) -> RtConfig:
-    """Build and validate RtConfig from the ``[rt]`` table. Raises ValueError naming the bad key."""
-    raw = dict(raw or {})
-    known = {"sched_fifo_priority", "cpu_affinity", "lock_memory", "freeze_gc", "required"}
-    unknown = sorted(set(raw) - known)
-    if unknown:
-        raise ValueError(f"[rt]: unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
-    prio = raw.get("sched_fifo_priority")
-    if prio is not None and prio is not False:
-        if isinstance(prio, bool) or not isinstance(prio, int) or not 1 <= prio <= 99:
-            raise ValueError(f"[rt] sched_fifo_priority must be an integer 1..99 (or absent), got {prio!r}")
-    else:
+def rt_config_from_dict(raw: dict[str, Any] | None, file: str | Path | None = None) -> RtConfig:
+    """Build and validate RtConfig from the ``[rt]`` table; RtConfigError (a ValueError) names the key."""
+    t = Table(raw or {}, "rt", file=file, error=RtConfigError)
+    t.check_keys({"sched_fifo_priority", "cpu_affinity", "lock_memory", "freeze_gc", "required"})
+    prio = t.get("sched_fifo_priority")
+    if prio is False:  # false = absent
         prio = None
-    cpus = raw.get("cpu_affinity")
+    if prio is not None:
+        prio = t.check_integer("sched_fifo_priority", prio, ge=1, le=99, note="or absent")
+    cpus = t.get("cpu_affinity")
     if cpus is not None:
         if not isinstance(cpus, list) or not cpus or not all(isinstance(c, int) and c >= 0 for c in cpus):
-            raise ValueError(f"[rt] cpu_affinity must be a non-empty list of CPU numbers >= 0, got {cpus!r}")
+            raise t.fail("cpu_affinity", f"must be a non-empty list of CPU numbers >= 0, got {cpus!r}")
         cpus = tuple(cpus)
-    flags = {}
-    for key in ("lock_memory", "freeze_gc", "required"):
-        value = raw.get(key, False)
-        if not isinstance(value, bool):
-            raise ValueError(f"[rt] {key} must be true or false, got {value!r}")
-        flags[key] = value
+    flags = {key: t.flag(key, False) for key in ("lock_memory", "freeze_gc", "required")}
     return RtConfig(sched_fifo_priority=prio, cpu_affinity=cpus, **flags)
 
 

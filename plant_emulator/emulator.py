@@ -22,10 +22,9 @@ from __future__ import annotations
 
 import logging
 import math
-import tomllib
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -34,7 +33,9 @@ import numpy as np
 
 from hil_gateway.can.codec import Codec, Decoded
 from hil_gateway.can.config import CanConfig
+from hil_gateway.errors import ConfigError
 from hil_gateway.model.params import RobotParams
+from hil_gateway.tomlconf import Checks, Table, read_toml
 from hil_gateway.world.geodesy import EnuOrigin
 from plant_emulator.cia402 import DriveState, NmtState
 from plant_emulator.clock import CLOCK_MODES, LockstepClock, RealtimeClock, make_clock
@@ -58,8 +59,8 @@ def error_register(error_code: int) -> int:
     return 0x01 | group
 
 
-class EmulatorConfigError(ValueError):
-    """Invalid ``[emulator]`` configuration (the message names the key)."""
+class EmulatorConfigError(ConfigError):
+    """Invalid ``[emulator]`` configuration (or ``[can]`` scaling that contradicts the robot)."""
 
 
 @dataclass(frozen=True)
@@ -102,79 +103,46 @@ class EmulatorConfig:
     status_period_s: float = 5.0
 
     def __post_init__(self) -> None:
-        if self.clock not in CLOCK_MODES:
-            raise EmulatorConfigError(f"emulator.clock: {self.clock!r} is not one of {CLOCK_MODES}")
-        if self.start not in ("scenario", "rest"):
-            raise EmulatorConfigError(f"emulator.start: {self.start!r} is not 'scenario' or 'rest'")
-        if not 0 < self.dt_s <= 0.001:
-            raise EmulatorConfigError(f"emulator.dt_s: {self.dt_s} must be in (0, 0.001] s (>= 1 kHz)")
-        if isinstance(self.substeps, bool) or not isinstance(self.substeps, int) or self.substeps < 1:
-            raise EmulatorConfigError(f"emulator.substeps: {self.substeps!r} must be an integer >= 1")
+        c = Checks("emulator", error=EmulatorConfigError)
+        c.check_choice("clock", self.clock, CLOCK_MODES)
+        c.check_choice("start", self.start, ("scenario", "rest"))
+        c.check_number("dt_s", self.dt_s, gt=0.0, le=0.001, note="s, >= 1 kHz")
+        c.check_integer("substeps", self.substeps, ge=1)
         for name in ("torque_rate_limit_nm_per_s", "drive_rpdo_timeout_s", "cylinder_rpdo_timeout_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
-                raise EmulatorConfigError(f"emulator.{name}: {v!r} must be a positive number")
+            c.check_number(name, getattr(self, name), gt=0.0, finite=False)
         for name in (
             "ins_latency_s",
             "ins_position_noise_m",
             "ins_velocity_noise_mps",
             "ins_attitude_noise_rad",
         ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0:
-                raise EmulatorConfigError(f"emulator.{name}: {v!r} must be a number >= 0")
-        origin = (self.origin_lat_deg, self.origin_lon_deg)
-        if (origin[0] is None) != (origin[1] is None):
-            raise EmulatorConfigError("emulator.origin_lat_deg and origin_lon_deg go together")
-        for name, lo, hi in (("origin_lat_deg", -90.0, 90.0), ("origin_lon_deg", -180.0, 180.0)):
-            v = getattr(self, name)
-            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float) or not lo <= v <= hi):
-                raise EmulatorConfigError(f"emulator.{name}: {v!r} must be a number in [{lo:g}, {hi:g}]")
-        h = self.origin_height_m
-        if h is not None and (isinstance(h, bool) or not isinstance(h, int | float) or not math.isfinite(h)):
-            raise EmulatorConfigError(f"emulator.origin_height_m: {h!r} must be a finite number, m")
-        n = self.encoder_increments_per_rev
-        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-            raise EmulatorConfigError(f"emulator.encoder_increments_per_rev: {n!r} must be an integer >= 1")
-        if not isinstance(self.auto_start, bool):
-            raise EmulatorConfigError(f"emulator.auto_start: {self.auto_start!r} must be true or false")
-        if isinstance(self.ins_seed, bool) or not isinstance(self.ins_seed, int) or self.ins_seed < 0:
-            raise EmulatorConfigError(f"emulator.ins_seed: {self.ins_seed!r} must be an integer >= 0")
-        v = self.status_period_s
-        if isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0:
-            raise EmulatorConfigError(f"emulator.status_period_s: {v!r} must be a number >= 0 (0: never)")
+            c.check_number(name, getattr(self, name), ge=0.0, finite=False)
+        if (self.origin_lat_deg is None) != (self.origin_lon_deg is None):
+            missing = "origin_lon_deg" if self.origin_lon_deg is None else "origin_lat_deg"
+            raise c.fail(missing, "origin_lat_deg and origin_lon_deg go together")
+        if self.origin_lat_deg is not None:
+            c.check_number("origin_lat_deg", self.origin_lat_deg, ge=-90.0, le=90.0)
+            c.check_number("origin_lon_deg", self.origin_lon_deg, ge=-180.0, le=180.0)
+        if self.origin_height_m is not None:
+            c.check_number("origin_height_m", self.origin_height_m, note="m")
+        if self.encoder_increments_per_rev is not None:
+            c.check_integer("encoder_increments_per_rev", self.encoder_increments_per_rev, ge=1)
+        c.check_flag("auto_start", self.auto_start)
+        c.check_integer("ins_seed", self.ins_seed, ge=0)
+        c.check_number("status_period_s", self.status_period_s, ge=0.0, finite=False, note="0: never")
 
     @classmethod
-    def from_dict(cls, raw: dict[str, Any]) -> EmulatorConfig:
-        """Build from the ``[emulator]`` table; unknown keys are an error."""
-        allowed = {f.name for f in fields(cls)}
-        unknown = sorted(set(raw) - allowed)
-        if unknown:
-            raise EmulatorConfigError(f"emulator: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
-        try:
-            return cls(**raw)
-        except TypeError as exc:
-            raise EmulatorConfigError(f"emulator: {exc}") from exc
+    def from_dict(cls, raw: dict[str, Any], file: str | Path | None = None) -> EmulatorConfig:
+        """Build from the ``[emulator]`` table; unknown keys are an error. ``file``: for the errors."""
+        return Table(raw, "emulator", file=file, error=EmulatorConfigError).build(cls)
 
 
 def load_emulator_config(path: str | Path | None) -> EmulatorConfig:
     """The ``[emulator]`` table of a TOML file (defaults when the file or the table is absent)."""
     if path is None:
         return EmulatorConfig()
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except OSError as exc:
-        raise EmulatorConfigError(f"{path}: cannot read: {exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise EmulatorConfigError(f"{path}: not valid TOML: {exc}") from exc
-    raw = doc.get("emulator", {})
-    if not isinstance(raw, dict):
-        raise EmulatorConfigError(f"{path}: [emulator] must be a table")
-    try:
-        return EmulatorConfig.from_dict(raw)
-    except EmulatorConfigError as exc:
-        raise EmulatorConfigError(f"{path}: {exc}") from exc
+    doc = Table(read_toml(path, EmulatorConfigError), file=path, error=EmulatorConfigError)
+    return EmulatorConfig.from_dict(doc.table("emulator").raw, path)
 
 
 def check_consistency(can_cfg: CanConfig, params: RobotParams) -> None:
@@ -185,8 +153,10 @@ def check_consistency(can_cfg: CanConfig, params: RobotParams) -> None:
     """
     if abs(can_cfg.drives.gear_ratio - params.gear_ratio) > 1e-9 * params.gear_ratio:
         raise EmulatorConfigError(
-            f"can.drives.gear_ratio = {can_cfg.drives.gear_ratio:g} differs from the robot's "
-            f"wheel.gear_ratio = {params.gear_ratio:g}: both describe the same reducer"
+            f"{can_cfg.drives.gear_ratio:g} differs from the robot's wheel.gear_ratio = "
+            f"{params.gear_ratio:g}: both describe the same reducer",
+            table="can.drives",
+            key="gear_ratio",
         )
 
 

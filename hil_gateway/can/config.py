@@ -6,13 +6,13 @@ reason. See docs/can-interface.md for the meaning and the defaults.
 
 from __future__ import annotations
 
-import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil_gateway.errors import ConfigError
 from hil_gateway.resources import data_path
+from hil_gateway.tomlconf import Checks, Table, read_toml
 
 N_WHEELS = 4
 N_LEGS = 4
@@ -28,8 +28,12 @@ COB_TPDO2 = 0x280
 COB_HEARTBEAT = 0x700
 
 
-class ConfigError(ValueError):
-    """Invalid CAN configuration (the message names the key)."""
+class CanConfigError(ConfigError):
+    """Invalid CAN configuration (names the file, the table and the key).
+
+    ``hil_gateway.can.config.ConfigError`` stays importable: it is the base class, so ``except`` clauses
+    written against it keep catching this.
+    """
 
 
 @dataclass(frozen=True)
@@ -179,77 +183,62 @@ class CanConfig:
         return out
 
 
-def _check_int(value: Any, key: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"can.{key}: expected an integer, got {value!r}")
-    if not lo <= value <= hi:
-        raise ConfigError(f"can.{key}: {value} outside [{lo}, {hi}]")
-    return value
-
-
-def _check_pos(value: Any, key: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not 0 < value < math.inf:
-        raise ConfigError(f"can.{key}: expected a positive finite number, got {value!r}")
-    return float(value)
+def _checks(table: str) -> Checks:
+    return Checks(table, error=CanConfigError)
 
 
 def validate(cfg: CanConfig) -> None:
-    """Raise ConfigError if anything is inconsistent (ranges, unknown buses, duplicate COB-IDs)."""
-    _check_pos(cfg.control_period_s, "control_period_s")
+    """Raise CanConfigError if anything is inconsistent (ranges, unknown buses, duplicate COB-IDs)."""
+    _checks("can").check_number("control_period_s", cfg.control_period_s, gt=0.0)
     if not cfg.buses:
-        raise ConfigError("can.buses: at least one bus is required")
+        raise CanConfigError("at least one bus is required", table="can.buses")
     for name, bus in cfg.buses.items():
+        c = _checks(f"can.buses.{name}")
         if not isinstance(bus.interface, str) or not bus.interface:
-            raise ConfigError(f"can.buses.{name}.interface: expected a python-can interface name")
+            raise c.fail("interface", f"expected a python-can interface name, got {bus.interface!r}")
         if isinstance(bus.channel, bool) or not isinstance(bus.channel, str | int) or bus.channel == "":
-            raise ConfigError(
-                f"can.buses.{name}.channel: expected a channel name or number, got {bus.channel!r}"
-            )
-        if not isinstance(bus.fd, bool):
-            raise ConfigError(f"can.buses.{name}.fd: expected true or false, got {bus.fd!r}")
-        _check_int(bus.bitrate, f"buses.{name}.bitrate", 10_000, 8_000_000)
+            raise c.fail("channel", f"expected a channel name or number, got {bus.channel!r}")
+        c.check_flag("fd", bus.fd)
+        c.check_integer("bitrate", bus.bitrate, ge=10_000, le=8_000_000)
     for group in ("drives", "cylinders", "ins", "gateway"):
         name = getattr(cfg, group).bus
         if name not in cfg.buses:
-            raise ConfigError(f"can.{group}.bus: unknown bus {name!r} (defined: {', '.join(cfg.buses)})")
-    d = cfg.drives
+            raise _checks(f"can.{group}").fail(
+                "bus", f"unknown bus {name!r} (defined: {', '.join(cfg.buses)})"
+            )
+    d, c = cfg.drives, _checks("can.drives")
     if len(d.nodes) != N_WHEELS:
-        raise ConfigError(f"can.drives.nodes: expected {N_WHEELS} node ids (W1..W4), got {len(d.nodes)}")
+        raise c.fail("nodes", f"expected {N_WHEELS} node ids (W1..W4), got {len(d.nodes)}")
     for i, n in enumerate(d.nodes):
-        _check_int(n, f"drives.nodes[{i}]", 1, 127)
-    _check_pos(d.rated_torque_nm, "drives.rated_torque_nm")
-    _check_pos(d.gear_ratio, "drives.gear_ratio")
-    _check_int(d.encoder_increments_per_rev, "drives.encoder_increments_per_rev", 1, 2**31 - 1)
-    if d.velocity_unit not in VELOCITY_UNITS:
-        raise ConfigError(f"can.drives.velocity_unit: {d.velocity_unit!r} not one of {VELOCITY_UNITS}")
-    _check_pos(d.heartbeat_period_s, "drives.heartbeat_period_s")
-    c = cfg.cylinders
-    if len(c.nodes) != N_LEGS or any(len(leg) != N_CYLINDERS for leg in c.nodes):
-        raise ConfigError(f"can.cylinders.nodes: expected {N_LEGS} lists of {N_CYLINDERS} node ids")
-    for li, leg in enumerate(c.nodes):
+        c.check_integer(f"nodes[{i}]", n, ge=1, le=127)
+    c.check_number("rated_torque_nm", d.rated_torque_nm, gt=0.0)
+    c.check_number("gear_ratio", d.gear_ratio, gt=0.0)
+    c.check_integer("encoder_increments_per_rev", d.encoder_increments_per_rev, ge=1, le=2**31 - 1)
+    c.check_choice("velocity_unit", d.velocity_unit, VELOCITY_UNITS)
+    c.check_number("heartbeat_period_s", d.heartbeat_period_s, gt=0.0)
+    cy, c = cfg.cylinders, _checks("can.cylinders")
+    if len(cy.nodes) != N_LEGS or any(len(leg) != N_CYLINDERS for leg in cy.nodes):
+        raise c.fail("nodes", f"expected {N_LEGS} lists of {N_CYLINDERS} node ids")
+    for li, leg in enumerate(cy.nodes):
         for ci, n in enumerate(leg):
-            _check_int(n, f"cylinders.nodes[{li}][{ci}]", 1, 127)
-    _check_pos(c.increments_per_m, "cylinders.increments_per_m")
-    _check_pos(c.heartbeat_period_s, "cylinders.heartbeat_period_s")
-    s = cfg.ins
-    _check_int(s.source_address, "ins.source_address", 0, 253)
-    _check_int(s.inspvacmp_pgn, "ins.inspvacmp_pgn", 0, 0x3FFFF)
+            c.check_integer(f"nodes[{li}][{ci}]", n, ge=1, le=127)
+    c.check_number("increments_per_m", cy.increments_per_m, gt=0.0)
+    c.check_number("heartbeat_period_s", cy.heartbeat_period_s, gt=0.0)
+    s, c = cfg.ins, _checks("can.ins")
+    c.check_integer("source_address", s.source_address, ge=0, le=253)
+    c.check_integer("inspvacmp_pgn", s.inspvacmp_pgn, ge=0, le=0x3FFFF)
     if (s.inspvacmp_pgn >> 8) & 0xFF < 240:
-        raise ConfigError(
-            f"can.ins.inspvacmp_pgn: {s.inspvacmp_pgn} is a PDU1 PGN; broadcast PDU2 (PF>=240) needed"
-        )
+        raise c.fail("inspvacmp_pgn", f"{s.inspvacmp_pgn} is a PDU1 PGN; broadcast PDU2 (PF>=240) needed")
     if s.inspvacmp_pgn in (129025, 129026):
-        raise ConfigError(
-            f"can.ins.inspvacmp_pgn: {s.inspvacmp_pgn} collides with a standard PGN the INS sends"
-        )
+        raise c.fail("inspvacmp_pgn", f"{s.inspvacmp_pgn} collides with a standard PGN the INS sends")
     for key in ("inspvacmp_priority", "position_priority", "cog_sog_priority"):
-        _check_int(getattr(s, key), f"ins.{key}", 0, 7)
-    _check_pos(s.inspvacmp_rate_hz, "ins.inspvacmp_rate_hz")
-    _check_pos(s.rapid_rate_hz, "ins.rapid_rate_hz")
-    _check_pos(s.fast_packet_timeout_s, "ins.fast_packet_timeout_s")
-    g = cfg.gateway
-    _check_int(g.status_id, "gateway.status_id", 1, 0x7FF)
-    _check_int(g.status_data_id, "gateway.status_data_id", 0, 0xFFFF)
+        c.check_integer(key, getattr(s, key), ge=0, le=7)
+    c.check_number("inspvacmp_rate_hz", s.inspvacmp_rate_hz, gt=0.0)
+    c.check_number("rapid_rate_hz", s.rapid_rate_hz, gt=0.0)
+    c.check_number("fast_packet_timeout_s", s.fast_packet_timeout_s, gt=0.0)
+    g, c = cfg.gateway, _checks("can.gateway")
+    c.check_integer("status_id", g.status_id, ge=1, le=0x7FF)
+    c.check_integer("status_data_id", g.status_data_id, ge=0, le=0xFFFF)
     _check_unique_ids(cfg)
 
 
@@ -260,7 +249,9 @@ def _check_unique_ids(cfg: CanConfig) -> None:
     def claim(bus: str, cob: int, who: str) -> None:
         key = (cfg.buses[bus].physical_key, cob)
         if key in owners and owners[key] != who:
-            raise ConfigError(f"can: COB-ID 0x{cob:03X} on bus {bus!r} used by both {owners[key]} and {who}")
+            raise CanConfigError(
+                f"COB-ID 0x{cob:03X} on bus {bus!r} used by both {owners[key]} and {who}", table="can"
+            )
         owners[key] = who
 
     nodes: dict[tuple[tuple[str, str], int], str] = {}
@@ -270,7 +261,9 @@ def _check_unique_ids(cfg: CanConfig) -> None:
     for bus, node, who in devices:
         key = (cfg.buses[bus].physical_key, node)
         if key in nodes:
-            raise ConfigError(f"can: node id {node} on bus {bus!r} used by both {nodes[key]} and {who}")
+            raise CanConfigError(
+                f"node id {node} on bus {bus!r} used by both {nodes[key]} and {who}", table="can"
+            )
         nodes[key] = who
     for bus in cfg.sync_buses():
         claim(bus, COB_NMT, "NMT")
@@ -288,70 +281,46 @@ def _check_unique_ids(cfg: CanConfig) -> None:
             claim(bus, COB_TPDO2 + node, f"{who} TPDO2")
 
 
-def _section(raw: dict[str, Any], key: str) -> dict[str, Any]:
-    value = raw.get(key, {})
-    if not isinstance(value, dict):
-        raise ConfigError(f"can.{key}: expected a table")
-    return value
+def config_from_dict(raw: dict[str, Any], file: str | Path | None = None) -> CanConfig:
+    """Build and validate a CanConfig from the contents of the ``[can]`` table (missing keys: defaults).
+
+    ``file``: where the table comes from, for the errors.
+    """
+    t = Table(raw, "can", file=file, error=CanConfigError)
+    t.check_keys({"control_period_s", "buses", "drives", "cylinders", "ins", "gateway"})
+    if t.get("buses") is None:
+        buses = _default_buses()
+    else:
+        bt = t.table("buses")
+        buses = {}
+        for name in bt.raw:
+            b = bt.table(name)
+            b.table("kwargs")  # a table when given
+            buses[name] = b.build(BusConfig)
+    d = t.table("drives")
+    drives = d.build(DrivesConfig, **({"nodes": tuple(d.array("nodes"))} if "nodes" in d else {}))
+    c = t.table("cylinders")
+    cyl_nodes = {}
+    if "nodes" in c:
+        legs = c.array("nodes")
+        cyl_nodes["nodes"] = tuple(tuple(c.check_list(f"nodes[{i}]", leg)) for i, leg in enumerate(legs))
+    kwargs: dict[str, Any] = {
+        "buses": buses,
+        "drives": drives,
+        "cylinders": c.build(CylindersConfig, **cyl_nodes),
+        "ins": t.table("ins").build(InsConfig),
+        "gateway": t.table("gateway").build(GatewayConfig),
+    }
+    if "control_period_s" in t:
+        kwargs["control_period_s"] = t.raw["control_period_s"]
+    return t.make(CanConfig, kwargs)
 
 
-def _build(cls: type, raw: dict[str, Any], key: str) -> Any:
-    allowed = set(cls.__dataclass_fields__)
-    unknown = set(raw) - allowed
-    if unknown:
-        raise ConfigError(f"can.{key}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
-    return cls(**raw)
-
-
-def config_from_dict(raw: dict[str, Any]) -> CanConfig:
-    """Build and validate a CanConfig from the contents of the ``[can]`` table (missing keys: defaults)."""
-    if not isinstance(raw, dict):
-        raise ConfigError("can: expected a table")
-    top_allowed = {"control_period_s", "buses", "drives", "cylinders", "ins", "gateway"}
-    unknown = set(raw) - top_allowed
-    if unknown:
-        raise ConfigError(f"can: unknown key(s) {sorted(unknown)}; allowed: {sorted(top_allowed)}")
-    try:
-        buses_raw = raw.get("buses")
-        if buses_raw is None:
-            buses = _default_buses()
-        else:
-            if not isinstance(buses_raw, dict):
-                raise ConfigError("can.buses: expected a table of bus tables")
-            buses = {}
-            for name, b in buses_raw.items():
-                if not isinstance(b, dict):
-                    raise ConfigError(f"can.buses.{name}: expected a table")
-                b = dict(b)
-                extra = b.pop("kwargs", {})
-                if not isinstance(extra, dict):
-                    raise ConfigError(f"can.buses.{name}.kwargs: expected a table")
-                buses[name] = _build(BusConfig, {**b, "kwargs": extra}, f"buses.{name}")
-        drives_raw = dict(_section(raw, "drives"))
-        if "nodes" in drives_raw:
-            drives_raw["nodes"] = _as_tuple(drives_raw["nodes"], "drives.nodes")
-        cyl_raw = dict(_section(raw, "cylinders"))
-        if "nodes" in cyl_raw:
-            legs = _as_tuple(cyl_raw["nodes"], "cylinders.nodes")
-            cyl_raw["nodes"] = tuple(_as_tuple(leg, f"cylinders.nodes[{i}]") for i, leg in enumerate(legs))
-        kwargs: dict[str, Any] = {
-            "buses": buses,
-            "drives": _build(DrivesConfig, drives_raw, "drives"),
-            "cylinders": _build(CylindersConfig, cyl_raw, "cylinders"),
-            "ins": _build(InsConfig, _section(raw, "ins"), "ins"),
-            "gateway": _build(GatewayConfig, _section(raw, "gateway"), "gateway"),
-        }
-        if "control_period_s" in raw:
-            kwargs["control_period_s"] = raw["control_period_s"]
-        return CanConfig(**kwargs)
-    except TypeError as exc:  # wrong shapes that slipped through
-        raise ConfigError(f"can: {exc}") from exc
-
-
-def _as_tuple(value: Any, key: str) -> tuple:
-    if not isinstance(value, list | tuple):
-        raise ConfigError(f"can.{key}: expected a list, got {value!r}")
-    return tuple(value)
+def can_config_from_doc(doc: dict[str, Any], file: str | Path | None = None) -> CanConfig:
+    """The ``[can]`` table of a parsed gateway.toml (required)."""
+    if "can" not in doc:
+        raise CanConfigError("no [can] table", file=file)
+    return config_from_dict(doc["can"], file)
 
 
 def default_config_path() -> Path:
@@ -362,18 +331,4 @@ def default_config_path() -> Path:
 def load_can_config(path: str | Path | None = None) -> CanConfig:
     """Load the ``[can]`` table of a TOML file (default: the shipped gateway.toml) and validate it."""
     p = Path(path) if path is not None else default_config_path()
-    try:
-        with p.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError as exc:
-        raise ConfigError(f"CAN config file not found: {p}") from exc
-    except OSError as exc:  # a folder, no permission, ...
-        raise ConfigError(f"{p}: cannot read: {exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
-    if "can" not in doc:
-        raise ConfigError(f"{p}: no [can] table")
-    try:
-        return config_from_dict(doc["can"])
-    except ConfigError as exc:
-        raise ConfigError(f"{p}: {exc}") from exc
+    return can_config_from_doc(read_toml(p, CanConfigError), p)

@@ -6,17 +6,18 @@ All fields are SI (m, kg, s, rad, N, N m). ``docs/model.md`` justifies every val
 from __future__ import annotations
 
 import math
-import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
+from hil_gateway.errors import ConfigError
 from hil_gateway.resources import data_path
+from hil_gateway.tomlconf import Table, read_toml
 
 GRAVITY_MPS2 = 9.81
 
 
-class RobotParamsError(ValueError):
+class RobotParamsError(ConfigError):
     """A robot parameter file is missing a key, has an unknown key or an invalid value."""
 
 
@@ -140,7 +141,9 @@ class RobotParams:
         try:
             return self.surfaces[name]
         except KeyError:
-            raise RobotParamsError(f"unknown surface {name!r}; known: {sorted(self.surfaces)}") from None
+            raise RobotParamsError(
+                f"unknown surface {name!r}; known: {sorted(self.surfaces)}", table="tire.surfaces"
+            ) from None
 
 
 # ---- loading -------------------------------------------------------------------------------------
@@ -184,81 +187,53 @@ _LEG_KEYS = (
     "joint_angle_max_deg",
     "cylinder_diameter_m",
 )
-# keys that may be zero or negative
-_SIGNED = {"stroke_min_m", "c3", "coulomb_nm", "viscous_nms"}
+# bounds of the keys that need not be > 0
+_BOUNDS: dict[str, dict[str, float]] = {
+    "stroke_min_m": {"lt": 0.0},
+    "c3": {"ge": 0.0},
+    "coulomb_nm": {"ge": 0.0},
+    "viscous_nms": {"ge": 0.0},
+    "gear_efficiency": {"gt": 0.0, "le": 1.0},
+    "slip_cap": {"gt": 0.0, "le": 1.0},
+}
+_NOTES = {"stroke_min_m": "the nominal pose lies inside the stroke: stroke_min_m < 0 < stroke_max_m"}
 
 
-def _table(doc: dict[str, Any], name: str, src: str) -> dict[str, Any]:
-    t = doc.get(name)
-    if not isinstance(t, dict):
-        raise RobotParamsError(f"{src}: missing table [{name}]")
-    return t
-
-
-def _take(
-    t: dict[str, Any], keys: tuple[str, ...] | list[str], where: str, src: str, tables: tuple[str, ...] = ()
-) -> dict[str, float]:
-    """Read exactly ``keys`` from table ``t`` as floats, checking sign; ``tables`` are allowed sub-tables."""
-    unknown = sorted(k for k in t if k not in keys and k not in tables)
-    if unknown:
-        raise RobotParamsError(f"{src}: unknown key(s) in [{where}]: {unknown}")
-    out: dict[str, float] = {}
-    for k in keys:
-        if k not in t:
-            raise RobotParamsError(f"{src}: missing key {where}.{k}")
-        v = t[k]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise RobotParamsError(f"{src}: {where}.{k} must be a finite number, got {v!r}")
-        if k not in _SIGNED and v <= 0:
-            raise RobotParamsError(f"{src}: {where}.{k} must be > 0, got {v!r}")
-        if k in _SIGNED and k != "stroke_min_m" and v < 0:
-            raise RobotParamsError(f"{src}: {where}.{k} must be >= 0, got {v!r}")
-        out[k] = float(v)
-    return out
+def _take(t: Table, keys: Iterable[str], tables: tuple[str, ...] = ()) -> dict[str, float]:
+    """Exactly ``keys`` of ``t`` as finite floats within their bounds; ``tables``: allowed sub-tables."""
+    keys = tuple(keys)
+    t.check_keys([*keys, *tables])
+    return {k: t.number(k, **_BOUNDS.get(k, {"gt": 0.0}), note=_NOTES.get(k, "")) for k in keys}
 
 
 def load_robot_params(path: str | Path | None = None) -> RobotParams:
     """Load and validate a robot parameter file (default: the shipped ``data/robot.toml``).
 
-    Raises RobotParamsError (a ValueError) naming the offending key on any bad value.
+    Raises RobotParamsError (a ConfigError) naming the file, the table and the key on any bad value.
     """
     p = Path(path) if path is not None else data_path("robot.toml")
-    src = str(p)
-    try:
-        with open(p, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as e:
-        raise RobotParamsError(f"{src}: cannot read: {e}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise RobotParamsError(f"{src}: not valid TOML: {e}") from e
-    unknown = sorted(set(doc) - {"body", "wheel", "tire", "leg"})
-    if unknown:
-        raise RobotParamsError(f"{src}: unknown table(s) {unknown}")
+    doc = Table(read_toml(p, RobotParamsError), file=p, error=RobotParamsError)
+    doc.check_keys(("body", "wheel", "tire", "leg"), what="table")
 
-    body = _take(_table(doc, "body", src), [*_BODY_KEYS, "max_climb_deg", "max_speed_kmh"], "body", src)
-    wheel = _take(_table(doc, "wheel", src), _WHEEL_KEYS, "wheel", src)
-    tire_t = _table(doc, "tire", src)
-    tire = _take(tire_t, _TIRE_KEYS, "tire", src, tables=("surfaces",))
-    leg = _take(_table(doc, "leg", src), _LEG_KEYS, "leg", src)
+    body = _take(doc.table("body", required=True), [*_BODY_KEYS, "max_climb_deg", "max_speed_kmh"])
+    wheel = _take(doc.table("wheel", required=True), _WHEEL_KEYS)
+    tire_t = doc.table("tire", required=True)
+    tire = _take(tire_t, _TIRE_KEYS, tables=("surfaces",))
+    leg_t = doc.table("leg", required=True)
+    leg = _take(leg_t, _LEG_KEYS)
 
-    surf_t = tire_t.get("surfaces")
-    if not isinstance(surf_t, dict) or not surf_t:
-        raise RobotParamsError(f"{src}: missing [tire.surfaces.*] tables")
+    surf_t = tire_t.table("surfaces")
+    if not surf_t.raw:
+        raise surf_t.fail(None, "no surface: give at least one [tire.surfaces.NAME] table")
     surfaces: dict[str, BurckhardtSurface] = {}
-    for name, st in surf_t.items():
-        if not isinstance(st, dict):
-            raise RobotParamsError(f"{src}: tire.surfaces.{name} must be a table")
-        c = _take(st, ("c1", "c2", "c3"), f"tire.surfaces.{name}", src)
+    for name in surf_t.raw:
+        c = _take(surf_t.table(name), ("c1", "c2", "c3"))
         surfaces[name] = BurckhardtSurface(name=name, c1=c["c1"], c2=c["c2"], c3=c["c3"])
 
-    if not 0.0 < wheel["gear_efficiency"] <= 1.0:
-        raise RobotParamsError(f"{src}: wheel.gear_efficiency must be in (0, 1]")
-    if not leg["stroke_min_m"] < 0.0 < leg["stroke_max_m"]:
-        raise RobotParamsError(f"{src}: need leg.stroke_min_m < 0 < leg.stroke_max_m (nominal pose inside)")
     if leg["nominal_height_m"] + leg["stroke_min_m"] <= 0.0:
-        raise RobotParamsError(f"{src}: leg.stroke_min_m shortens the cylinders to zero length")
-    if not 0.0 < tire["slip_cap"] <= 1.0:
-        raise RobotParamsError(f"{src}: tire.slip_cap must be in (0, 1]")
+        raise leg_t.fail(
+            "stroke_min_m", "shortens the cylinders to zero length (nominal_height_m + stroke_min_m)"
+        )
 
     return RobotParams(
         **{attr: body[k] for k, attr in _BODY_KEYS.items()},

@@ -23,12 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hil_gateway.errors import HilError
 from hil_gateway.model.params import RobotParams
 
 WHEEL_OUTWARD_SIGN = (1.0, 1.0, -1.0, -1.0)  # W1 FL, W2 RL, W3 FR, W4 RR
 
 
-class LegKinematicsError(ValueError):
+class LegKinematicsError(HilError, ValueError):
     """Bad input to the leg kinematics or forward kinematics that does not converge."""
 
 

@@ -16,6 +16,7 @@ import math
 import re
 from dataclasses import dataclass
 
+from hil_gateway.errors import HilError
 from hil_gateway.world.obstacles import ObstacleEvent
 
 SCHEMA_VERSION = 1
@@ -51,7 +52,7 @@ REASONS = (
 )
 
 
-class ObstacleRejected(ValueError):
+class ObstacleRejected(HilError, ValueError):
     """A perception message that is not a valid, fresh schema-v1 obstacle event."""
 
     def __init__(self, reason: str, detail: str) -> None:

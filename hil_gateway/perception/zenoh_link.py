@@ -18,6 +18,7 @@ from pathlib import Path
 
 import zenoh
 
+from hil_gateway.errors import ConfigError
 from hil_gateway.perception.obstacles import Inbox
 from hil_gateway.resources import data_path
 
@@ -30,7 +31,7 @@ KEY_GATEWAY_ALIVE = "bitnaza/gateway/alive"
 COMMANDS = ("resume", "stop")
 
 
-class ZenohConfigError(ValueError):
+class ZenohConfigError(ConfigError):
     """The zenoh configuration file cannot be used."""
 
 
@@ -50,7 +51,7 @@ def load_config(
     """
     path = Path(path) if path is not None else default_config_path()
     if not path.is_file():
-        raise ZenohConfigError(f"zenoh config {path} does not exist")
+        raise ZenohConfigError("zenoh config file does not exist", file=path)
     try:
         conf = zenoh.Config.from_file(str(path))
         conf.insert_json5("scouting/multicast/enabled", "false")
@@ -59,7 +60,7 @@ def load_config(
         if connect is not None:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
     except Exception as exc:  # zenoh raises ZError with the parser's message
-        raise ZenohConfigError(f"zenoh config {path}: {exc}") from exc
+        raise ZenohConfigError(f"not a usable zenoh config: {exc}", file=path) from exc
     return conf
 
 

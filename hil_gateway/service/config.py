@@ -1,27 +1,27 @@
 """Service configuration: the ``[service]`` and ``[zenoh]`` tables of gateway.toml (docs/service.md).
 
 The control period is ``[can] control_period_s`` (one SYNC per period); it is not repeated here.
-Every value is checked at load; a bad one raises ``ServiceConfigError`` naming the key.
+Every value is checked at load; a bad one raises ``ServiceConfigError`` naming the file, table and key.
 """
 
 from __future__ import annotations
 
-import math
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from hil_gateway.errors import ConfigError
 from hil_gateway.perception.obstacles import PerceptionConfig
 from hil_gateway.resources import data_path
 from hil_gateway.service.supervisor import SupervisorConfig
+from hil_gateway.tomlconf import Checks, Table, read_toml
 
 CLOCKS = ("realtime", "lockstep")
 PERCEPTION_REQUIRED = ("behaviour", "always", "never")
 
 
-class ServiceConfigError(ValueError):
-    """Invalid [service] / [zenoh] configuration (the message names the key)."""
+class ServiceConfigError(ConfigError):
+    """Invalid [service] / [zenoh] configuration."""
 
 
 @dataclass(frozen=True)
@@ -75,25 +75,16 @@ class ServiceConfig:
     zenoh_config: str = ""
 
     def __post_init__(self) -> None:
-        if self.clock not in CLOCKS:
-            raise ServiceConfigError(f"service.clock must be one of {CLOCKS}, got {self.clock!r}")
-        if self.perception_required not in PERCEPTION_REQUIRED:
-            raise ServiceConfigError(
-                f"service.perception_required must be one of {PERCEPTION_REQUIRED}, "
-                f"got {self.perception_required!r}"
-            )
+        c = Checks("service", error=ServiceConfigError)
+        c.check_choice("clock", self.clock, CLOCKS)
+        c.check_choice("perception_required", self.perception_required, PERCEPTION_REQUIRED)
         for name in ("lockstep_wait_s", "shutdown_ramp_s", "status_period_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ServiceConfigError(f"service.{name} must be a number > 0, got {v!r}")
+            c.check_number(name, getattr(self, name), gt=0.0)
         for name in ("brake_gain_nm_per_radps", "brake_torque_max_nm"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-                raise ServiceConfigError(f"service.{name} must be a number >= 0, got {v!r}")
+            c.check_number(name, getattr(self, name), ge=0.0)
+        c = Checks("service.timeouts", error=ServiceConfigError)
         for f in fields(StreamTimeouts):
-            v = getattr(self.timeouts, f.name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ServiceConfigError(f"service.timeouts.{f.name} must be a number > 0, got {v!r}")
+            c.check_number(f.name, getattr(self.timeouts, f.name), gt=0.0)
 
     def zenoh_config_path(self, base_dir: Path | None = None) -> Path:
         """The zenoh config file to open."""
@@ -103,62 +94,30 @@ class ServiceConfig:
         return p if p.is_absolute() or base_dir is None else base_dir / p
 
 
-def _sub(cls: type, raw: Any, key: str) -> Any:
-    if raw is None:
-        return cls()
-    if not isinstance(raw, dict):
-        raise ServiceConfigError(f"{key}: expected a table")
-    allowed = {f.name for f in fields(cls)}
-    unknown = set(raw) - allowed
-    if unknown:
-        raise ServiceConfigError(f"{key}: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
-    try:
-        return cls(**raw)
-    except ServiceConfigError:
-        raise
-    except (TypeError, ValueError) as exc:
-        raise ServiceConfigError(f"{key}: {exc}") from exc
+NESTED = {"timeouts": StreamTimeouts, "supervisor": SupervisorConfig, "perception": PerceptionConfig}
 
 
-def service_config_from_dict(service: dict[str, Any] | None, zenoh: dict[str, Any] | None) -> ServiceConfig:
-    """Build a ServiceConfig from the ``[service]`` and ``[zenoh]`` tables (missing keys: defaults)."""
-    service = dict(service or {})
-    zenoh = dict(zenoh or {})
-    nested = {"timeouts": StreamTimeouts, "supervisor": SupervisorConfig, "perception": PerceptionConfig}
-    kwargs: dict[str, Any] = {}
-    for key, cls in nested.items():
-        kwargs[key] = _sub(cls, service.pop(key, None), f"service.{key}")
-    allowed = {f.name for f in fields(ServiceConfig)} - set(nested) - {"zenoh_config"}
-    unknown = set(service) - allowed
-    if unknown:
-        raise ServiceConfigError(f"service: unknown key(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
-    kwargs.update(service)
-    z_unknown = set(zenoh) - {"config"}
-    if z_unknown:
-        raise ServiceConfigError(f"zenoh: unknown key(s) {sorted(z_unknown)}; allowed: ['config']")
-    if "config" in zenoh:
-        if not isinstance(zenoh["config"], str):
-            raise ServiceConfigError("zenoh.config must be a path string")
-        kwargs["zenoh_config"] = zenoh["config"]
-    try:
-        return ServiceConfig(**kwargs)
-    except ServiceConfigError:
-        raise
-    except TypeError as exc:
-        raise ServiceConfigError(f"service: {exc}") from exc
+def service_config_from_dict(
+    service: dict[str, Any] | None, zenoh: dict[str, Any] | None, file: str | Path | None = None
+) -> ServiceConfig:
+    """Build a ServiceConfig from the ``[service]`` and ``[zenoh]`` tables (missing keys: defaults).
+
+    ``file``: where the tables come from, for the errors.
+    """
+    t = Table(service or {}, "service", file=file, error=ServiceConfigError)
+    z = Table(zenoh or {}, "zenoh", file=file, error=ServiceConfigError)
+    t.check_keys({f.name for f in fields(ServiceConfig)} - {"zenoh_config"})
+    kwargs: dict[str, Any] = {k: v for k, v in t.raw.items() if k not in NESTED}
+    for key, cls in NESTED.items():
+        kwargs[key] = t.table(key).build(cls)
+    z.check_keys({"config"})
+    if "config" in z:
+        kwargs["zenoh_config"] = z.text("config")
+    return t.make(ServiceConfig, kwargs)
 
 
 def load_service_config(path: str | Path | None = None) -> ServiceConfig:
     """Read ``[service]`` and ``[zenoh]`` of a TOML file (default: the shipped gateway.toml)."""
     p = Path(path) if path is not None else data_path("gateway.toml")
-    try:
-        with p.open("rb") as fh:
-            doc = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ServiceConfigError(f"config file not found: {p}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ServiceConfigError(f"{p}: not valid TOML: {exc}") from None
-    try:
-        return service_config_from_dict(doc.get("service"), doc.get("zenoh"))
-    except ServiceConfigError as exc:
-        raise ServiceConfigError(f"{p}: {exc}") from None
+    doc = read_toml(p, ServiceConfigError)
+    return service_config_from_dict(doc.get("service"), doc.get("zenoh"), p)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+from hil_gateway.errors import HilError
 from hil_gateway.perception.obstacles import Inbox
 from hil_gateway.perception.schema import (
     FreshnessLimits,
@@ -35,7 +36,7 @@ from hil_gateway.world.obstacles import ObstacleEvent
 EVENTS_NAME = "obstacle_events.jsonl"
 
 
-class ObstacleLogError(ValueError):
+class ObstacleLogError(HilError, ValueError):
     """A malformed obstacle events file (the message names the line)."""
 
 

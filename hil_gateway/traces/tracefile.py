@@ -12,10 +12,11 @@ from collections.abc import Iterator
 
 import can
 
+from hil_gateway.errors import HilError
 from hil_gateway.traces.record import trace_suffix
 
 
-class TraceError(Exception):
+class TraceError(HilError):
     """A trace file cannot be opened or parsed (the message says which and why)."""
 
 

@@ -7,14 +7,15 @@ A scenario is a TOML file (schema: docs/scenarios.md); the shipped ones live in
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
 import numpy as np
 
+from hil_gateway.errors import ConfigError
 from hil_gateway.resources import data_path
+from hil_gateway.tomlconf import Table, read_toml
 from hil_gateway.world.obstacles import ObstacleEvent
 from hil_gateway.world.path import Path, Segment
 from hil_gateway.world.speed import SpeedConfig, TimeLaw
@@ -23,7 +24,7 @@ REAR_REACH_M = 1.0
 """Obstacles stay visible until their far edge is this far behind the robot's centre, m."""
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError):
     """A scenario file is missing, malformed or has a non-physical value."""
 
 
@@ -199,25 +200,7 @@ _TOP_KEYS = {
 }
 
 
-def _num(
-    t: dict[str, Any], key: str, where: str, default: float | None = None, positive: bool = False
-) -> float:
-    if key not in t:
-        if default is None:
-            raise ScenarioError(f"{where}: missing key {key!r}")
-        return float(default)
-    v = t[key]
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise ScenarioError(f"{where}: {key} must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise ScenarioError(f"{where}: {key} must be > 0, got {v!r}")
-    return float(v)
-
-
-def _check_keys(t: dict[str, Any], allowed: set[str], where: str) -> None:
-    unknown = sorted(set(t) - allowed)
-    if unknown:
-        raise ScenarioError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+_CLIMB_LIMIT = "the robot's 27 deg climb limit, Table 1"
 
 
 def scenario_path(name_or_path: str | FsPath) -> FsPath:
@@ -234,151 +217,120 @@ def shipped_scenarios() -> list[str]:
 
 
 def load_scenario(name_or_path: str | FsPath, wheel_radius_m: float = 0.1) -> Scenario:
-    """Load a scenario by shipped name or file path; ScenarioError names the offending key."""
+    """Load a scenario by shipped name or file path; ScenarioError names the file, the table and the key."""
     p = scenario_path(name_or_path)
-    src = str(p)
-    try:
-        with open(p, "rb") as f:
-            doc = tomllib.load(f)
-    except FileNotFoundError:
-        raise ScenarioError(f"no scenario {name_or_path!r} (shipped: {shipped_scenarios()})") from None
-    except OSError as e:
-        raise ScenarioError(f"{src}: cannot read: {e}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{src}: not valid TOML: {e}") from e
-    return scenario_from_dict(doc, src, wheel_radius_m)
+    if not p.exists():
+        raise ScenarioError(f"no scenario {str(name_or_path)!r} (shipped: {shipped_scenarios()})")
+    return scenario_from_dict(read_toml(p, ScenarioError), p, wheel_radius_m)
 
 
-def scenario_from_dict(doc: dict[str, Any], src: str = "<dict>", wheel_radius_m: float = 0.1) -> Scenario:
-    """Build and validate a Scenario from a parsed TOML document."""
-    _check_keys(doc, _TOP_KEYS, src)
-    name = doc.get("name")
-    if not isinstance(name, str) or not name:
-        raise ScenarioError(f"{src}: 'name' must be a non-empty string")
-    controller = doc.get("controller", "no1")
-    if controller not in ("no1", "no2"):
-        raise ScenarioError(f"{src}: controller must be 'no1' or 'no2', got {controller!r}")
-    surface = doc.get("surface", "dry_asphalt")
-    if not isinstance(surface, str):
-        raise ScenarioError(f"{src}: surface must be a string")
+def scenario_from_dict(
+    doc: dict[str, Any], src: str | FsPath | None = None, wheel_radius_m: float = 0.1
+) -> Scenario:
+    """Build and validate a Scenario from a parsed TOML document (``src``: its file, for the errors)."""
+    top = Table(doc, file=src, error=ScenarioError)
+    top.check_keys(_TOP_KEYS)
+    name = top.text("name", nonempty=True)
+    controller = top.choice("controller", ("no1", "no2"), "no1")
+    surface = top.text("surface", "dry_asphalt")
 
-    origin_t = doc.get("origin", {})
-    _check_keys(origin_t, {"lat_deg", "lon_deg", "height_m"}, f"{src} [origin]")
+    t = top.table("origin")
+    t.check_keys({"lat_deg", "lon_deg", "height_m"})
     origin = (
-        _num(origin_t, "lat_deg", f"{src} [origin]", 39.970),
-        _num(origin_t, "lon_deg", f"{src} [origin]", 116.316),
-        _num(origin_t, "height_m", f"{src} [origin]", 50.0),
+        t.number("lat_deg", 39.970, ge=-90.0, le=90.0),
+        t.number("lon_deg", 116.316, ge=-180.0, le=180.0),
+        t.number("height_m", 50.0),
     )
-    if not (-90.0 <= origin[0] <= 90.0 and -180.0 <= origin[1] <= 180.0):
-        raise ScenarioError(f"{src} [origin]: lat_deg/lon_deg out of range")
 
-    start_t = doc.get("start", {})
-    start_keys = {"x_m", "y_m", "heading_deg", "along_offset_m", "lateral_offset_m", "yaw_offset_deg"}
-    _check_keys(start_t, start_keys, f"{src} [start]")
-    w = f"{src} [start]"
-    x0, y0 = _num(start_t, "x_m", w, 0.0), _num(start_t, "y_m", w, 0.0)
-    heading0 = math.radians(_num(start_t, "heading_deg", w, 0.0))
+    t = top.table("start")
+    t.check_keys({"x_m", "y_m", "heading_deg", "along_offset_m", "lateral_offset_m", "yaw_offset_deg"})
+    x0, y0 = t.number("x_m", 0.0), t.number("y_m", 0.0)
+    heading0 = math.radians(t.number("heading_deg", 0.0))
     offset = (
-        _num(start_t, "along_offset_m", w, 0.0),
-        _num(start_t, "lateral_offset_m", w, 0.0),
-        math.radians(_num(start_t, "yaw_offset_deg", w, 0.0)),
+        t.number("along_offset_m", 0.0),
+        t.number("lateral_offset_m", 0.0),
+        math.radians(t.number("yaw_offset_deg", 0.0)),
     )
 
-    speed_t = doc.get("speed", {})
-    speed_keys = {"cruise_mps", "initial_mps", "accel_mps2", "decel_mps2", "stop_at_end"}
-    _check_keys(speed_t, speed_keys, f"{src} [speed]")
-    w = f"{src} [speed]"
-    stop_at_end = speed_t.get("stop_at_end", True)
-    if not isinstance(stop_at_end, bool):
-        raise ScenarioError(f"{w}: stop_at_end must be true or false")
+    t = top.table("speed")
+    t.check_keys({"cruise_mps", "initial_mps", "accel_mps2", "decel_mps2", "stop_at_end"})
+    stop_at_end = t.flag("stop_at_end", True)
+    cruise = t.number("cruise_mps", 1.0)
     speed = SpeedConfig(
-        cruise_mps=_num(speed_t, "cruise_mps", w, 1.0),
-        initial_mps=_num(speed_t, "initial_mps", w, speed_t.get("cruise_mps", 1.0)),
-        accel_mps2=_num(speed_t, "accel_mps2", w, 0.5),
-        decel_mps2=_num(speed_t, "decel_mps2", w, 0.5),
+        cruise_mps=cruise,
+        initial_mps=t.number("initial_mps", cruise),
+        accel_mps2=t.number("accel_mps2", 0.5),
+        decel_mps2=t.number("decel_mps2", 0.5),
         stop_at_end=stop_at_end,
     )
     try:
         speed.validate()
     except ValueError as e:
-        raise ScenarioError(f"{w}: {e}") from None
+        raise t.fail(None, str(e)) from None
 
-    segs_t = doc.get("path")
-    if not isinstance(segs_t, list) or not segs_t:
-        raise ScenarioError(f"{src}: needs at least one [[path]] segment")
     segments = []
-    for i, st in enumerate(segs_t):
-        w = f"{src} [[path]] #{i + 1}"
-        if not isinstance(st, dict):
-            raise ScenarioError(f"{w}: must be a table")
-        _check_keys(st, {"type", "length_m", "radius_m", "angle_deg", "offset_m"}, w)
+    for t in top.tables("path"):
+        t.check_keys({"type", "length_m", "radius_m", "angle_deg", "offset_m"})
         seg = Segment(
-            type=str(st.get("type", "")),
-            length_m=_num(st, "length_m", w, 0.0),
-            radius_m=_num(st, "radius_m", w, 0.0),
-            angle_deg=_num(st, "angle_deg", w, 0.0),
-            offset_m=_num(st, "offset_m", w, 0.0),
+            type=str(t.get("type", "")),
+            length_m=t.number("length_m", 0.0),
+            radius_m=t.number("radius_m", 0.0),
+            angle_deg=t.number("angle_deg", 0.0),
+            offset_m=t.number("offset_m", 0.0),
         )
         try:
             seg.validate()
         except ValueError as e:
-            raise ScenarioError(f"{w}: {e}") from None
+            raise t.fail(None, str(e)) from None
         segments.append(seg)
+    if not segments:
+        raise top.fail("path", "needs at least one [[path]] segment")
     path = Path(segments, x0, y0, heading0)
 
     obstacles = []
-    ob_keys = {"id", "kind", "s_m", "lateral_m", "width_m", "height_m", "length_m"}
-    for i, ot in enumerate(doc.get("obstacles", [])):
-        w = f"{src} [[obstacles]] #{i + 1}"
-        if not isinstance(ot, dict):
-            raise ScenarioError(f"{w}: must be a table")
-        _check_keys(ot, ob_keys, w)
+    for i, t in enumerate(top.tables("obstacles")):
+        t.check_keys({"id", "kind", "s_m", "lateral_m", "width_m", "height_m", "length_m"})
         ob = WorldObstacle(
-            id=str(ot.get("id", f"obstacle{i + 1}")),
-            kind=str(ot.get("kind", "box")),
-            s_m=_num(ot, "s_m", w),
-            lateral_m=_num(ot, "lateral_m", w, 0.0),
-            width_m=_num(ot, "width_m", w, positive=True),
-            height_m=_num(ot, "height_m", w, positive=True),
-            length_m=_num(ot, "length_m", w, 0.5, positive=True),
+            id=str(t.get("id", f"obstacle{i + 1}")),
+            kind=str(t.get("kind", "box")),
+            s_m=t.number("s_m"),
+            lateral_m=t.number("lateral_m", 0.0),
+            width_m=t.number("width_m", gt=0.0),
+            height_m=t.number("height_m", gt=0.0),
+            length_m=t.number("length_m", 0.5, gt=0.0),
         )
         if not 0.0 <= ob.s_m <= path.length_m:
-            raise ScenarioError(f"{w}: s_m {ob.s_m} outside the path [0, {path.length_m:.2f}]")
+            raise t.fail("s_m", f"{ob.s_m} outside the path [0, {path.length_m:.2f}]")
         obstacles.append(ob)
     if len({o.id for o in obstacles}) != len(obstacles):
-        raise ScenarioError(f"{src}: obstacle ids must be unique")
+        raise top.fail("obstacles", "obstacle ids must be unique")
 
     grades = []
-    for i, gt in enumerate(doc.get("grades", [])):
-        w = f"{src} [[grades]] #{i + 1}"
-        _check_keys(gt, {"s_start_m", "s_end_m", "grade_deg", "ramp_m"}, w)
+    for t in top.tables("grades"):
+        t.check_keys({"s_start_m", "s_end_m", "grade_deg", "ramp_m"})
         g = GradeSection(
-            s_start_m=_num(gt, "s_start_m", w),
-            s_end_m=_num(gt, "s_end_m", w),
-            grade_rad=math.radians(_num(gt, "grade_deg", w)),
-            ramp_m=_num(gt, "ramp_m", w, 1.0, positive=True),
+            s_start_m=t.number("s_start_m"),
+            s_end_m=t.number("s_end_m"),
+            grade_rad=math.radians(t.number("grade_deg", ge=-27.0, le=27.0, note=_CLIMB_LIMIT)),
+            ramp_m=t.number("ramp_m", 1.0, gt=0.0),
         )
         if g.s_end_m <= g.s_start_m:
-            raise ScenarioError(f"{w}: s_end_m must be > s_start_m")
-        if abs(g.grade_rad) > math.radians(27.0):
-            raise ScenarioError(f"{w}: grade beyond the robot's 27 deg climb limit (Table 1)")
+            raise t.fail("s_end_m", "must be > s_start_m")
         grades.append(g)
 
-    duration = _num(doc, "duration_s", src, positive=True)
-    det = _num(doc, "detection_range_m", src, 8.0, positive=True)
     return Scenario(
         name=name,
-        description=str(doc.get("description", "")),
+        description=str(top.get("description", "")),
         controller=controller,
-        duration_s=duration,
+        duration_s=top.number("duration_s", gt=0.0),
         surface=surface,
         origin=origin,
         path=path,
         speed=speed,
         obstacles=obstacles,
         grades=grades,
-        detection_range_m=det,
+        detection_range_m=top.number("detection_range_m", 8.0, gt=0.0),
         initial_offset=offset,
         wheel_radius_m=wheel_radius_m,
-        source=src,
+        source=str(src) if src is not None else "<dict>",
     )

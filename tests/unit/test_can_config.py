@@ -44,41 +44,50 @@ def _set(raw: dict, dotted: str, value) -> dict:
 
 
 @pytest.mark.parametrize(
-    ("key", "value", "needle"),
+    ("key", "value", "table", "bad_key", "needle"),
     [
-        ("drives.nodes", [1, 2, 3], "drives.nodes"),
-        ("drives.nodes", [1, 2, 3, 128], "drives.nodes[3]"),
-        ("drives.nodes", [1, 2, 3, 3], "node id 3"),
-        ("drives.nodes", [1, 2, 3, "4"], "drives.nodes[3]"),
-        ("drives.rated_torque_nm", 0, "drives.rated_torque_nm"),
-        ("drives.rated_torque_nm", -5.0, "drives.rated_torque_nm"),
-        ("drives.gear_ratio", "40", "drives.gear_ratio"),
-        ("drives.velocity_unit", "rad/s", "drives.velocity_unit"),
-        ("drives.bus", "can7", "unknown bus 'can7'"),
-        ("drives.max_speed", 3, "unknown key"),
-        ("cylinders.nodes", [[0x11] * 6] * 3, "cylinders.nodes"),
-        ("cylinders.increments_per_m", 0, "cylinders.increments_per_m"),
-        ("ins.source_address", 254, "ins.source_address"),
-        ("ins.inspvacmp_pgn", 59904, "PDU1"),
-        ("ins.inspvacmp_pgn", 129025, "collides"),
-        ("ins.inspvacmp_priority", 8, "ins.inspvacmp_priority"),
-        ("gateway.status_id", 0x800, "gateway.status_id"),
-        ("gateway.status_id", 0x181, "COB-ID 0x181"),
-        ("control_period_s", 0, "control_period_s"),
-        ("buses.drive.bitrate", 0, "buses.drive.bitrate"),
-        ("buses.drive.channel", "", "buses.drive.channel"),
-        ("buses.drive.channel", ["can0"], "buses.drive.channel"),
-        ("buses.drive.fd", "yes", "buses.drive.fd"),
-        ("ins.inspvacmp_rate_hz", math.inf, "ins.inspvacmp_rate_hz"),
-        ("control_period_s", math.nan, "control_period_s"),
-        ("drives.heartbeat_period_s", math.inf, "drives.heartbeat_period_s"),
-        ("colour", "red", "unknown key"),
+        ("drives.nodes", [1, 2, 3], "can.drives", "nodes", "expected 4 node ids"),
+        ("drives.nodes", [1, 2, 3, 128], "can.drives", "nodes[3]", "integer 1..127, got 128"),
+        ("drives.nodes", [1, 2, 3, 3], "can", None, "node id 3"),
+        ("drives.nodes", [1, 2, 3, "4"], "can.drives", "nodes[3]", "must be an integer"),
+        ("drives.rated_torque_nm", 0, "can.drives", "rated_torque_nm", "must be > 0"),
+        ("drives.rated_torque_nm", -5.0, "can.drives", "rated_torque_nm", "must be > 0"),
+        ("drives.gear_ratio", "40", "can.drives", "gear_ratio", "must be a finite number"),
+        ("drives.velocity_unit", "rad/s", "can.drives", "velocity_unit", "must be one of"),
+        ("drives.bus", "can7", "can.drives", "bus", "unknown bus 'can7'"),
+        ("drives.max_speed", 3, "can.drives", "max_speed", "unknown key"),
+        ("cylinders.nodes", [[0x11] * 6] * 3, "can.cylinders", "nodes", "expected 4 lists"),
+        ("cylinders.increments_per_m", 0, "can.cylinders", "increments_per_m", "must be > 0"),
+        ("ins.source_address", 254, "can.ins", "source_address", "0..253"),
+        ("ins.inspvacmp_pgn", 59904, "can.ins", "inspvacmp_pgn", "PDU1"),
+        ("ins.inspvacmp_pgn", 129025, "can.ins", "inspvacmp_pgn", "collides"),
+        ("ins.inspvacmp_priority", 8, "can.ins", "inspvacmp_priority", "0..7"),
+        ("gateway.status_id", 0x800, "can.gateway", "status_id", "1..2047"),
+        ("gateway.status_id", 0x181, "can", None, "COB-ID 0x181"),
+        ("control_period_s", 0, "can", "control_period_s", "must be > 0"),
+        ("buses.drive.bitrate", 0, "can.buses.drive", "bitrate", "10000..8000000"),
+        ("buses.drive.channel", "", "can.buses.drive", "channel", "channel name or number"),
+        ("buses.drive.channel", ["can0"], "can.buses.drive", "channel", "channel name or number"),
+        ("buses.drive.fd", "yes", "can.buses.drive", "fd", "true or false"),
+        ("ins.inspvacmp_rate_hz", math.inf, "can.ins", "inspvacmp_rate_hz", "finite"),
+        ("control_period_s", math.nan, "can", "control_period_s", "finite"),
+        ("drives.heartbeat_period_s", math.inf, "can.drives", "heartbeat_period_s", "finite"),
+        ("colour", "red", "can", "colour", "unknown key"),
     ],
 )
-def test_bad_values_are_rejected_with_the_key(key: str, value, needle: str) -> None:
+def test_bad_values_are_rejected_with_the_key(key: str, value, table: str, bad_key, needle: str) -> None:
     with pytest.raises(ConfigError) as err:
         config_from_dict(_set(_raw(), key, value))
+    assert (err.value.table, err.value.key) == (table, bad_key)
     assert needle in str(err.value)
+
+
+def test_file_table_and_key_in_the_message(tmp_path: Path) -> None:
+    path = tmp_path / "gateway.toml"
+    path.write_text(default_config_path().read_text().replace("bitrate = 1000000", "bitrate = 0", 1))
+    with pytest.raises(ConfigError) as err:
+        load_can_config(path)
+    assert str(err.value).startswith(f"{path}: [can.buses.drive] bitrate: must be an integer 10000..8000000")
 
 
 def test_cylinder_node_clashing_with_drive_on_a_shared_bus() -> None:

@@ -205,10 +205,10 @@ def test_dbc_without_a_required_frame_fails_naming_it(tmp_path, capsys):
     [
         ("", ("control_period_s = 0.02", "control_period_s = -0.02"), "control_period_s"),
         ("", ('[can.drives]\nbus = "drive"', '[can.drives]\nbus = "nowhere"'), "nowhere"),
-        ("\n[rt]\nsched_fifo_priority = 120\n", None, "sched_fifo_priority must be an integer 1..99"),
-        ("", ('clock = "realtime"', 'clock = "sundial"'), "service.clock must be one of"),
+        ("\n[rt]\nsched_fifo_priority = 120\n", None, "[rt] sched_fifo_priority: must be an integer 1..99"),
+        ("", ('clock = "realtime"', 'clock = "sundial"'), "[service] clock: must be one of"),
         ("", ('scenario = "test1"', 'scenario = "no_such_scenario"'), "no scenario 'no_such_scenario'"),
-        ("", ("drive_s = 0.1", "drive_s = 0"), "service.timeouts.drive_s must be a number > 0"),
+        ("", ("drive_s = 0.1", "drive_s = 0"), "[service.timeouts] drive_s: must be > 0"),
     ],
 )
 def test_bad_config_value_fails_naming_the_key(tmp_path, capsys, extra, replace, words):

@@ -59,7 +59,7 @@ def test_config_parsing_and_clear_errors():
         ({"cpu_affinity": []}, "non-empty list"),
         ({"cpu_affinity": [-1]}, "CPU numbers"),
         ({"lock_memory": "yes"}, "true or false"),
-        ({"priority": 3}, "unknown key(s) priority"),
+        ({"priority": 3}, "priority: unknown key"),
     ]:
         with pytest.raises(ValueError, match=words.replace("(", r"\(").replace(")", r"\)")):
             rt_config_from_dict(raw)

@@ -210,8 +210,9 @@ def test_bad_emulator_config():
         ("status_period_s", -1.0),
     ):
         extra = {"origin_lat_deg": 39.97, "origin_lon_deg": 116.3} if key.startswith("origin") else {}
-        with pytest.raises(EmulatorConfigError, match=f"emulator.{key}"):
-            EmulatorConfig.from_dict({**extra, key: value})
+        with pytest.raises(EmulatorConfigError, match=f"^gateway.toml: \\[emulator\\] {key}: ") as err:
+            EmulatorConfig.from_dict({**extra, key: value}, "gateway.toml")
+        assert (err.value.file, err.value.table, err.value.key) == ("gateway.toml", "emulator", key)
     EmulatorConfig.from_dict({"origin_lat_deg": 39.97, "origin_lon_deg": 116.3, "origin_height_m": 50})
 
 

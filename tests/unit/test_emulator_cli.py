@@ -20,7 +20,7 @@ def test_bad_emulator_table_is_a_clear_error(tmp_path, capsys):
     cfg.write_text('[can]\ncontrol_period_s = 0.02\n\n[emulator]\nclock = "sometimes"\n')
     assert main(["run", "--config", str(cfg), "--bus", "virtual", "--channel", "cli_bad"]) == 2
     err = capsys.readouterr().err
-    assert "emulator.clock" in err and "sometimes" in err
+    assert "gw.toml: [emulator] clock: " in err and "sometimes" in err
 
 
 def test_unknown_scenario_is_a_clear_error(capsys):
@@ -43,4 +43,4 @@ def test_gear_ratio_contradicting_the_robot_is_a_clear_error(tmp_path, capsys):
     cfg.write_text("[can.drives]\ngear_ratio = 30.0\n")
     assert main(["run", "--config", str(cfg), "--bus", "virtual", "--channel", "cli_bad3"]) == 2
     err = capsys.readouterr().err
-    assert "can.drives.gear_ratio = 30" in err and "wheel.gear_ratio = 40" in err
+    assert "[can.drives] gear_ratio: 30 differs" in err and "wheel.gear_ratio = 40" in err

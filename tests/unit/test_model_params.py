@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import pytest
@@ -83,26 +84,28 @@ def _edited(tmp_path: Path, old: str, new: str) -> Path:
 
 
 @pytest.mark.parametrize(
-    ("old", "new", "message"),
+    ("old", "new", "table", "key", "message"),
     [
-        ("mass_kg = 278.0", "mass_kg = -1.0", "body.mass_kg must be > 0"),
-        ("mass_kg = 278.0", "mass_kg = 'heavy'", "body.mass_kg must be a finite number"),
-        ("mass_kg = 278.0", "", "missing key body.mass_kg"),
-        ("mass_kg = 278.0", "mass_kg = 278.0\nmass_lb = 600", "unknown key"),
-        ("gear_efficiency = 0.90", "gear_efficiency = 1.5", "gear_efficiency"),
-        ("stroke_min_m = -0.06", "stroke_min_m = 0.1", "stroke_min_m"),
-        ("[leg]", "[legs]", "unknown table"),
-        ("[leg]", "[wheel.extra]\nx = 1\n[leg]", "unknown key"),
-        ("c1 = 1.2801", "c1 = nan", "finite"),
+        ("mass_kg = 278.0", "mass_kg = -1.0", "body", "mass_kg", "must be > 0, got -1.0"),
+        ("mass_kg = 278.0", "mass_kg = 'heavy'", "body", "mass_kg", "must be a finite number"),
+        ("mass_kg = 278.0", "", "body", "mass_kg", "required key is missing"),
+        ("mass_kg = 278.0", "mass_kg = 278.0\nmass_lb = 600", "body", "mass_lb", "unknown key"),
+        ("gear_efficiency = 0.90", "gear_efficiency = 1.5", "wheel", "gear_efficiency", "in (0, 1]"),
+        ("stroke_min_m = -0.06", "stroke_min_m = 0.1", "leg", "stroke_min_m", "must be < 0"),
+        ("[leg]", "[legs]", None, "legs", "unknown table"),
+        ("[leg]", "[wheel.extra]\nx = 1\n[leg]", "wheel", "extra", "unknown key"),
+        ("c1 = 1.2801", "c1 = nan", "tire.surfaces.dry_asphalt", "c1", "finite"),
     ],
 )
-def test_bad_parameter_files_name_the_key(tmp_path, old, new, message):
-    with pytest.raises(RobotParamsError, match=message):
-        load_robot_params(_edited(tmp_path, old, new))
+def test_bad_parameter_files_name_the_key(tmp_path, old, new, table, key, message):
+    path = _edited(tmp_path, old, new)
+    with pytest.raises(RobotParamsError, match=re.escape(message)) as err:
+        load_robot_params(path)
+    assert (err.value.file, err.value.table, err.value.key) == (str(path), table, key)
 
 
 def test_unreadable_and_invalid_toml(tmp_path):
-    with pytest.raises(RobotParamsError, match="cannot read"):
+    with pytest.raises(RobotParamsError, match="cannot read: file not found"):
         load_robot_params(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("[body\nmass_kg = 1")

@@ -14,22 +14,23 @@ def test_shipped_gateway_toml_loads():
 
 
 @pytest.mark.parametrize(
-    ("service", "zenoh", "match"),
+    ("service", "zenoh", "table", "key", "match"),
     [
-        ({"clock": "sundial"}, None, "service.clock"),
-        ({"bogus": 1}, None, "unknown key"),
-        ({"timeouts": {"ins_s": -1}}, None, "timeouts.ins_s"),
-        ({"timeouts": {"gps_s": 1}}, None, "service.timeouts: unknown"),
-        ({"perception": {"hold_s": 0}}, None, "service.perception"),
-        ({"supervisor": "x"}, None, "expected a table"),
-        ({"brake_gain_nm_per_radps": "a lot"}, None, "brake_gain"),
-        ({}, {"config": 5}, "zenoh.config"),
-        ({}, {"router": "x"}, "zenoh: unknown"),
+        ({"clock": "sundial"}, None, "service", "clock", "must be one of 'realtime', 'lockstep'"),
+        ({"bogus": 1}, None, "service", "bogus", "unknown key"),
+        ({"timeouts": {"ins_s": -1}}, None, "service.timeouts", "ins_s", "must be > 0"),
+        ({"timeouts": {"gps_s": 1}}, None, "service.timeouts", "gps_s", "unknown key"),
+        ({"perception": {"hold_s": 0}}, None, "service.perception", None, "hold_s must be > 0"),
+        ({"supervisor": "x"}, None, "service", "supervisor", "expected a table"),
+        ({"brake_gain_nm_per_radps": "a lot"}, None, "service", "brake_gain_nm_per_radps", "number"),
+        ({}, {"config": 5}, "zenoh", "config", "must be a string"),
+        ({}, {"router": "x"}, "zenoh", "router", "unknown key"),
     ],
 )
-def test_bad_values_name_the_key(service, zenoh, match):
-    with pytest.raises(ServiceConfigError, match=match):
-        service_config_from_dict(service, zenoh)
+def test_bad_values_name_the_key(service, zenoh, table, key, match):
+    with pytest.raises(ServiceConfigError, match=match) as err:
+        service_config_from_dict(service, zenoh, "gateway.toml")
+    assert (err.value.file, err.value.table, err.value.key) == ("gateway.toml", table, key)
 
 
 def test_missing_and_broken_files(tmp_path):
