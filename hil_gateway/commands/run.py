@@ -35,33 +35,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--summary", type=Path, default=None, help="write a JSON summary of the run here")
 
 
-def _load_rt_config(path: Path | None):
-    """The ``[rt]`` table of the config file (hil_gateway/rt.py); ValueError on a bad value."""
-    import tomllib
-
-    from hil_gateway.resources import data_path
-    from hil_gateway.rt import rt_config_from_dict
-
-    with (path or data_path("gateway.toml")).open("rb") as fh:
-        return rt_config_from_dict(tomllib.load(fh).get("rt"))
-
-
 def run(args: argparse.Namespace) -> int:
     import os
 
     # one BLAS thread: the MPC's small matrices gain nothing from threads, which only add jitter
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # effective only if numpy is not loaded yet
-    from hil_gateway.can.config import ConfigError, load_can_config
+    from hil_gateway.config import load_gateway_config
+    from hil_gateway.errors import ConfigError
     from hil_gateway.perception.zenoh_link import ZenohConfigError
     from hil_gateway.rt import RtError, apply_rt, freeze_gc
     from hil_gateway.service.buses import with_interface
-    from hil_gateway.service.config import ServiceConfigError, load_service_config
     from hil_gateway.service.runner import SignalHandlers, make_scheduler, open_service, run_loop
-    from hil_gateway.world.scenario import ScenarioError, load_scenario
+    from hil_gateway.world.scenario import load_scenario
 
     try:
-        can_cfg = load_can_config(args.config)
-        cfg = load_service_config(args.config)
+        gw_cfg = load_gateway_config(args.config)  # gateway.toml, read once
+        can_cfg, cfg, rt_cfg = gw_cfg.can, gw_cfg.service, gw_cfg.rt
         if args.scenario:
             cfg = dataclasses.replace(cfg, scenario=args.scenario)
         if args.clock:
@@ -69,11 +58,9 @@ def run(args: argparse.Namespace) -> int:
         if args.bus:
             can_cfg = with_interface(can_cfg, args.bus, args.channel)
         scenario = load_scenario(cfg.scenario)
-        rt_cfg = _load_rt_config(args.config)
-    except (ConfigError, ServiceConfigError, ScenarioError, ValueError) as exc:
+    except (ConfigError, ValueError) as exc:
         print(f"hil-gateway run: {exc}", file=sys.stderr)
         return 2
-    base = args.config.parent if args.config else None
     with ExitStack() as stack:
         try:
             gw = open_service(
@@ -81,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
                 cfg,
                 can_cfg,
                 scenario,
-                zenoh_config_path=cfg.zenoh_config_path(base),
+                zenoh_config_path=gw_cfg.zenoh_config_path(),
                 zenoh_listen=[args.zenoh_listen] if args.zenoh_listen else None,
                 zenoh_connect=[args.zenoh_connect] if args.zenoh_connect else None,
                 use_zenoh=not args.no_zenoh,
