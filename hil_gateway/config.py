@@ -3,6 +3,7 @@
 Tables: ``[can]`` -> CanConfig (required), ``[service]`` + ``[zenoh]`` -> ServiceConfig, ``[rt]`` ->
 RtConfig. Every bad value raises a :class:`~hil_gateway.errors.ConfigError` naming the file, the table and
 the key. Other tables (``[emulator]``, read by ``plant-emulator``) are left alone.
+Layering: imports can, service (its config) and rt; used by the commands and ``hil_gateway.preflight``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """``hil-gateway check --config gateway.toml``: is this machine ready to run the service?
 
-The checks (configuration, DBC files, buses, zenoh, bus load) are in ``hil_gateway/service/preflight.py``.
+The checks (configuration, DBC files, buses, zenoh, bus load) are in ``hil_gateway/preflight.py``.
 Exit status 0 when nothing failed (warnings allowed), 1 otherwise.
 """
 
@@ -28,8 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil_gateway.preflight import run_checks
     from hil_gateway.resources import dbc_dir
-    from hil_gateway.service.preflight import run_checks
 
     folder = Path(args.dbc_dir) if args.dbc_dir else dbc_dir()
     report, table = run_checks(Path(args.config), folder, args.zenoh_timeout, set(args.skip))

@@ -8,5 +8,4 @@ Modules:
     cia402_master      CiA 402 / NMT master side: start-up, fault reset, shut-down
     scheduler          absolute-deadline cycle scheduler and lockstep clock, jitter statistics
     estimator          state estimate x (10,) from INS, drive and cylinder feedback
-    preflight          the checks of ``hil-gateway check``: config, DBC files, buses, zenoh, bus load
 """

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from hil_gateway.cli import main
+from hil_gateway.preflight import CheckReport, check_link, run_checks
 from hil_gateway.resources import data_path, dbc_dir
-from hil_gateway.service.preflight import CheckReport, check_link, run_checks
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 

@@ -13,10 +13,10 @@ from hil_gateway.cli import main
 from hil_gateway.config import GatewayConfig, load_gateway_config
 from hil_gateway.errors import ConfigError, HilError
 from hil_gateway.model.params import load_robot_params
+from hil_gateway.preflight import CheckReport, check_config
 from hil_gateway.resources import data_path
 from hil_gateway.rt import RtConfig
 from hil_gateway.service.config import ServiceConfig, load_service_config
-from hil_gateway.service.preflight import CheckReport, check_config
 from hil_gateway.tomlconf import Table, read_toml
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.emulator import EmulatorConfig, load_emulator_config

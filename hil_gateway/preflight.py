@@ -12,6 +12,7 @@ Checks, in order, each with a clear message:
 5. the bus-load estimate per bus (warning above 50 %).
 
 Each finding is "ok", "warn" or "fail" (:class:`CheckReport`); the command fails when any check failed.
+Layering: above ``hil_gateway.config`` (which imports the service's config), below the commands.
 """
 
 from __future__ import annotations
