@@ -18,6 +18,7 @@ from pathlib import Path
 
 import zenoh
 
+from hil_gateway.errors import ConfigError
 from hil_gateway.perception.obstacles import Inbox
 from hil_gateway.perception.schema import ObstacleRejected, decode_json_text
 from hil_gateway.resources import data_path
@@ -32,7 +33,7 @@ COMMANDS = ("resume", "stop")
 MAX_COMMAND_BYTES = 1024  # a command is one short JSON object; larger payloads are refused unparsed
 
 
-class ZenohConfigError(ValueError):
+class ZenohConfigError(ConfigError):
     """The zenoh configuration file cannot be used."""
 
 
@@ -52,7 +53,7 @@ def load_config(
     """
     path = Path(path) if path is not None else default_config_path()
     if not path.is_file():
-        raise ZenohConfigError(f"zenoh config {path} does not exist")
+        raise ZenohConfigError("zenoh config file does not exist", file=path)
     try:
         conf = zenoh.Config.from_file(str(path))
         conf.insert_json5("scouting/multicast/enabled", "false")
@@ -61,7 +62,7 @@ def load_config(
         if connect is not None:
             conf.insert_json5("connect/endpoints", json.dumps(connect))
     except Exception as exc:  # zenoh raises ZError with the parser's message
-        raise ZenohConfigError(f"zenoh config {path}: {exc}") from exc
+        raise ZenohConfigError(f"not a usable zenoh config: {exc}", file=path) from exc
     return conf
 
 
