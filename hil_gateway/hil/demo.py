@@ -32,9 +32,12 @@ from typing import Any
 import numpy as np
 
 from hil_gateway.can.config import load_can_config
+from hil_gateway.control.config import ControllerConfig
+from hil_gateway.control.controller import EventMpcController
 from hil_gateway.hil.plant_side import DirectBuses, Fault, PlantReport, PlantSide
 from hil_gateway.hil.report import RunLog, compute_metrics, write_metrics, write_plots
 from hil_gateway.hil.sim import END_TOLERANCE_M
+from hil_gateway.model.params import load_robot_params
 from hil_gateway.service.buses import with_interface
 from hil_gateway.service.config import ServiceConfig, load_service_config
 from hil_gateway.service.gateway import Gateway
@@ -65,6 +68,8 @@ class DemoOptions:
         run_limit_s: end the run at this run-clock time at the latest, s (None: duration + 20 s). The
             mission time stands still during a safe stop, so a stopped run ends here.
         max_wall_s: give up (and report not completed) after this wall time, s.
+        controller: the gateway's controller configuration (its dt_s is set to the control period);
+            None: the scenario's preset.
     """
 
     scenario: str = "test4"
@@ -82,6 +87,7 @@ class DemoOptions:
     service: ServiceConfig | None = None
     run_limit_s: float | None = None
     max_wall_s: float = 1800.0
+    controller: ControllerConfig | None = None
 
 
 def free_tcp_port() -> int:
@@ -136,7 +142,13 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     duration = opts.duration_s if opts.duration_s is not None else scenario.duration_s
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    runlog = RunLog(scenario=scenario.name, controller=scenario.controller, solver="rti")
+    controller = None
+    if opts.controller is not None:
+        ctl_cfg = dataclasses.replace(opts.controller, dt_s=period)
+        controller = EventMpcController(ctl_cfg, load_robot_params(), scenario)
+    ctl_name = opts.controller.name if opts.controller is not None else scenario.controller
+    ctl_solver = opts.controller.solver if opts.controller is not None else "rti"
+    runlog = RunLog(scenario=scenario.name, controller=ctl_name, solver=ctl_solver)
     plant_report = PlantReport()
     wall0 = time.monotonic()
     with ExitStack() as stack:
@@ -175,7 +187,14 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                     side.emulator.poll(0.0)
 
             gw = open_service(
-                stack, cfg, can_cfg, scenario, zenoh_listen=[endpoint], zenoh_connect=[], pump=pump
+                stack,
+                cfg,
+                can_cfg,
+                scenario,
+                zenoh_listen=[endpoint],
+                zenoh_connect=[],
+                pump=pump,
+                controller=controller,
             )
             perception = make_perception()
             side = PlantSide(*side_args, perception, opts.faults, direct)
@@ -185,7 +204,15 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 )
                 emu_thread.start()
         else:
-            gw = open_service(stack, cfg, can_cfg, scenario, zenoh_listen=[endpoint], zenoh_connect=[])
+            gw = open_service(
+                stack,
+                cfg,
+                can_cfg,
+                scenario,
+                zenoh_listen=[endpoint],
+                zenoh_connect=[],
+                controller=controller,
+            )
             tmp = Path(tempfile.mkdtemp(prefix="hil-demo-"))
             rep_path, ready = tmp / "plant.json", tmp / "ready"
             cmd = [

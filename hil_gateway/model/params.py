@@ -231,6 +231,14 @@ def load_robot_params(path: str | Path | None = None) -> RobotParams:
         raise RobotParamsError(f"{src}: cannot read: {e}") from e
     except tomllib.TOMLDecodeError as e:
         raise RobotParamsError(f"{src}: not valid TOML: {e}") from e
+    return robot_params_from_dict(doc, src)
+
+
+def robot_params_from_dict(doc: dict[str, Any], src: str = "<dict>") -> RobotParams:
+    """Validate a robot parameter document (the parsed ``robot.toml``: tables body, wheel, tire, leg).
+
+    Raises RobotParamsError naming ``src``, the table and the key on any bad value.
+    """
     unknown = sorted(set(doc) - {"body", "wheel", "tire", "leg"})
     if unknown:
         raise RobotParamsError(f"{src}: unknown table(s) {unknown}")
