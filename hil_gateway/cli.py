@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "demo": "hil_gateway.commands.demo",
     "sim": "hil_gateway.commands.sim",
     "bench": "hil_gateway.commands.bench",
+    "sweep": "hil_gateway.commands.sweep",
 }
 
 

@@ -1,0 +1,145 @@
+"""The task function of a sweep: one run (closed-loop sim or lockstep demo) -> its record and files.
+
+``run_task`` is what both engines execute (a local worker process or a Ray worker, possibly on another
+machine): it writes the run's files into a private temporary folder, reads them back and returns them
+with the record, so the caller writes them under ``DIR/runs/<run id>/`` and no shared file system is
+needed. It never raises for a failed run: the exception is recorded in the record's ``error``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import tempfile
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from threadpoolctl import threadpool_limits
+
+from hil_gateway.control.config import ControllerConfig
+from hil_gateway.hil.demo import DemoOptions, run_demo
+from hil_gateway.hil.report import write_log, write_metrics, write_plots
+from hil_gateway.hil.sim import run_closed_loop
+from hil_gateway.hil.sweep.plant import apply_plant_draws, read_robot_doc
+from hil_gateway.hil.sweep.spec import RunTask
+from hil_gateway.model.params import load_robot_params
+from hil_gateway.world.scenario import load_scenario
+
+STATUS_OK = "ok"
+STATUS_FAILED = "failed"
+
+TIMING_KEYS = ("wall_s", "cpu_s", "host", "pid", "finished_unix_s")
+"""Record keys that depend on where and when a run ran, not on its inputs."""
+TIMING_METRICS = (
+    "wall_s",
+    "solve_ms_median",
+    "solve_ms_p99",
+    "solve_ms_max",
+    "cycle_late_ms",
+    "cycle_busy_ms",
+)
+"""Metrics that are wall-clock measurements (they differ between two runs of the same inputs)."""
+
+
+def base_record(task: RunTask) -> dict[str, Any]:
+    """The part of a run's record that its inputs fix."""
+    return {
+        "run_id": task.run_id,
+        "scenario": task.scenario_label,
+        "settings_label": task.settings_label,
+        "sample": task.sample,
+        "seed": task.seed,
+        "inputs": task.inputs(),
+    }
+
+
+def failed_record(task: RunTask, error: str, wall_s: float = 0.0, cpu_s: float = 0.0) -> dict[str, Any]:
+    """The record of a run that did not produce metrics."""
+    return {
+        **base_record(task),
+        "status": STATUS_FAILED,
+        "metrics": None,
+        "error": error,
+        "wall_s": wall_s,
+        "cpu_s": cpu_s,
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        "finished_unix_s": time.time(),
+    }
+
+
+def run_task(task: RunTask) -> dict[str, Any]:
+    """Run one task; returns ``{"record": {...}, "files": {relative name: bytes}}``.
+
+    One BLAS thread per worker (threadpoolctl): the MPC's matrices are small and threads of several
+    workers spinning against each other on a shared machine only cost time.
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
+    with threadpool_limits(limits=1), tempfile.TemporaryDirectory(prefix="hil-sweep-run-") as tmp:
+        out = Path(tmp)
+        try:
+            metrics = _run(task, out)
+        except Exception as e:  # a failed run is a result, never a crash of the sweep
+            tb = traceback.format_exc(limit=6).strip().splitlines()[-6:]
+            rec = failed_record(
+                task, f"{type(e).__name__}: {e}", time.perf_counter() - t0, time.process_time() - c0
+            )
+            rec["traceback"] = tb
+            files = {}
+        else:
+            rec = {
+                **base_record(task),
+                "status": STATUS_OK,
+                "metrics": metrics,
+                "error": None,
+                "wall_s": time.perf_counter() - t0,
+                "cpu_s": time.process_time() - c0,
+                "host": socket.gethostname(),
+                "pid": os.getpid(),
+                "finished_unix_s": time.time(),
+            }
+            files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    return {"record": rec, "files": files}
+
+
+def _run(task: RunTask, out: Path) -> dict[str, Any]:
+    """The run itself: its files go to ``out``; returns the metrics as written to metrics.json."""
+    params = load_robot_params(task.robot)
+    scenario = load_scenario(task.scenario, wheel_radius_m=params.wheel_radius_m)
+    cfg = ControllerConfig.preset(
+        task.controller or scenario.controller, **{"solver": task.solver, **task.settings}
+    )
+    setup = apply_plant_draws(task.draws, read_robot_doc(task.robot), task.plant_profile)
+    if task.mode == "sim":
+        res = run_closed_loop(
+            scenario,
+            params,
+            cfg,
+            duration_s=task.duration_s,
+            plant_params=setup.params,
+            plant_surface=setup.surface,
+        )
+        write_metrics(res.metrics, out)
+        write_log(res.log, out)
+        if task.plots:
+            write_plots(res.log, out, scenario=scenario)
+    elif task.mode == "demo":
+        if setup.params is not None or setup.surface is not None:
+            raise ValueError("the demo's plant cannot take plant draws yet")
+        dres = run_demo(
+            DemoOptions(
+                scenario=task.scenario,
+                out=out,
+                duration_s=task.duration_s,
+                plots=task.plots,
+                trace=False,
+                controller=cfg,
+            )
+        )
+        write_log(dres.log, out)
+    else:
+        raise ValueError(f"unknown mode {task.mode!r}")
+    return json.loads((out / "metrics.json").read_text())
