@@ -118,6 +118,11 @@ def run(args: argparse.Namespace) -> int:
     except (SweepError, EngineError) as e:
         print(f"{prog}: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # a second Ctrl-C while the report of an interrupted sweep was written
+        print(
+            f"{prog}: interrupted; finish with: hil-gateway sweep --resume --out {args.out}", file=sys.stderr
+        )
+        return 130
     finally:
         signal.signal(signal.SIGTERM, old)
     s = res.summary or {}

@@ -9,4 +9,5 @@ Modules:
     demo                end-to-end HIL run: service + plant emulator + perception stand-in
     plant_side          the plant half of the demo (emulator + scripted faults), in-process or a process
     perception_standin  obstacle events from the scenario's ground truth, published like perception
+    sweep               campaigns: many sim/demo runs over plant draws, seeds and settings (local pool, Ray)
 """

@@ -333,6 +333,10 @@ def _lines(path: Path) -> list[str]:
     return path.read_text().splitlines() if path.exists() else []
 
 
+def _bytes(path: Path) -> bytes:
+    return path.read_bytes() if path.exists() else b""
+
+
 def test_killed_sweep_resumes_without_rerunning_finished_runs(tmp_path):
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(toml_text(small_doc(samples=6, duration_s=3.0)))
@@ -349,7 +353,7 @@ def test_killed_sweep_resumes_without_rerunning_finished_runs(tmp_path):
     )
     try:
         deadline = time.monotonic() + 120.0
-        while not _lines(runs) and proc.poll() is None and time.monotonic() < deadline:
+        while b"\n" not in _bytes(runs) and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
         os.killpg(proc.pid, signal.SIGKILL)  # a crash: no chance to clean up
     finally:

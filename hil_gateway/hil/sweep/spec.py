@@ -25,7 +25,7 @@ import math
 import tomllib
 import zlib
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +34,7 @@ import numpy as np
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.hil.sweep.plant import PlantDrawError, check_draw_key, read_robot_doc, surfaces_of
 from hil_gateway.resources import data_path
-from hil_gateway.world.scenario import ScenarioError, load_scenario
+from hil_gateway.world.scenario import ScenarioError, load_scenario, scenario_path
 
 MODES = ("sim", "demo")
 DISTRIBUTIONS = ("normal", "uniform")
@@ -176,6 +176,8 @@ class RunTask:
     """One run of a sweep: everything a worker needs (picklable; no open resources).
 
     ``run_id`` ("<scenario>/<settings label>/<sample>") is the key of the run in runs.jsonl.
+    ``scenario_doc`` and ``robot_doc`` are the parsed scenario and robot files, carried with the task
+    so that a sim run on another machine (a Ray node) does not need the files there.
     """
 
     run_id: str
@@ -193,6 +195,8 @@ class RunTask:
     robot: str | None = None
     plant_profile: str | None = None
     plots: bool = False
+    scenario_doc: dict[str, Any] | None = field(default=None, repr=False)
+    robot_doc: dict[str, Any] | None = field(default=None, repr=False)
 
     def inputs(self) -> dict[str, Any]:
         """What determines the run's result (recorded in runs.jsonl; ``--resume`` checks it)."""
@@ -237,8 +241,11 @@ def scenario_label(scenario: str) -> str:
 def expand_tasks(spec: SweepSpec) -> list[RunTask]:
     """Every run of the sweep, ordered scenario -> settings cell -> sample."""
     tasks = []
+    robot_doc = read_robot_doc(spec.robot)
     for scen in spec.scenarios:
         label = scenario_label(scen)
+        with open(scenario_path(scen), "rb") as f:
+            scen_doc = tomllib.load(f)
         for combo in spec.settings_grid():
             slabel = settings_label(combo)
             for i in range(spec.samples):
@@ -260,6 +267,8 @@ def expand_tasks(spec: SweepSpec) -> list[RunTask]:
                         robot=spec.robot,
                         plant_profile=spec.plant_profile,
                         plots=spec.run_plots,
+                        scenario_doc=scen_doc,
+                        robot_doc=robot_doc,
                     )
                 )
     return tasks

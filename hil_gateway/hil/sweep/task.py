@@ -25,8 +25,8 @@ from hil_gateway.hil.report import write_log, write_metrics, write_plots
 from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.hil.sweep.plant import apply_plant_draws, read_robot_doc
 from hil_gateway.hil.sweep.spec import RunTask
-from hil_gateway.model.params import load_robot_params
-from hil_gateway.world.scenario import load_scenario
+from hil_gateway.model.params import robot_params_from_dict
+from hil_gateway.world.scenario import load_scenario, scenario_from_dict
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
@@ -107,12 +107,16 @@ def run_task(task: RunTask) -> dict[str, Any]:
 
 def _run(task: RunTask, out: Path) -> dict[str, Any]:
     """The run itself: its files go to ``out``; returns the metrics as written to metrics.json."""
-    params = load_robot_params(task.robot)
-    scenario = load_scenario(task.scenario, wheel_radius_m=params.wheel_radius_m)
+    robot_doc = task.robot_doc if task.robot_doc is not None else read_robot_doc(task.robot)
+    params = robot_params_from_dict(robot_doc, src=task.robot or "robot.toml")
+    if task.scenario_doc is not None:
+        scenario = scenario_from_dict(task.scenario_doc, task.scenario, wheel_radius_m=params.wheel_radius_m)
+    else:
+        scenario = load_scenario(task.scenario, wheel_radius_m=params.wheel_radius_m)
     cfg = ControllerConfig.preset(
         task.controller or scenario.controller, **{"solver": task.solver, **task.settings}
     )
-    setup = apply_plant_draws(task.draws, read_robot_doc(task.robot), task.plant_profile)
+    setup = apply_plant_draws(task.draws, robot_doc, task.plant_profile)
     if task.mode == "sim":
         res = run_closed_loop(
             scenario,
