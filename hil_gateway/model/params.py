@@ -9,6 +9,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from hil_gateway.errors import ConfigError
 from hil_gateway.resources import data_path
@@ -212,7 +213,15 @@ def load_robot_params(path: str | Path | None = None) -> RobotParams:
     Raises RobotParamsError (a ConfigError) naming the file, the table and the key on any bad value.
     """
     p = Path(path) if path is not None else data_path("robot.toml")
-    doc = Table(read_toml(p, RobotParamsError), file=p, error=RobotParamsError)
+    return robot_params_from_dict(read_toml(p, RobotParamsError), p)
+
+
+def robot_params_from_dict(raw: dict[str, Any], src: str | Path | None = None) -> RobotParams:
+    """Validate a robot parameter document (the parsed ``robot.toml``: tables body, wheel, tire, leg).
+
+    Raises RobotParamsError naming ``src``, the table and the key on any bad value.
+    """
+    doc = Table(raw, file=src, error=RobotParamsError)
     doc.check_keys(("body", "wheel", "tire", "leg"), what="table")
 
     body = _take(doc.table("body", required=True), [*_BODY_KEYS, "max_climb_deg", "max_speed_kmh"])
