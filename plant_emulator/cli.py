@@ -1,7 +1,8 @@
 """``plant-emulator`` command line.
 
 ``plant-emulator run --config gateway.toml --scenario test4 [--bus socketcan --channel vcan0
-[--leg-channel vcan1]] [--clock realtime|lockstep] [--duration S] [--start scenario|rest]``
+[--leg-channel vcan1]] [--clock realtime|lockstep] [--duration S] [--start scenario|rest]
+[--plant PROFILE|FILE] [--seed N]``
 
 The ``[can]`` table of the config names buses, node ids and scaling; the optional ``[emulator]`` table the
 emulator's own options (docs/plant-emulator.md). Command-line options override both.
@@ -31,6 +32,7 @@ from plant_emulator.emulator import (
     check_consistency,
     load_emulator_config,
 )
+from plant_emulator.profile import DEFAULT_PLANT_PROFILE, PlantProfile, PlantProfileError, load_plant_profile
 
 log = logging.getLogger("plant_emulator")
 
@@ -78,6 +80,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--duration", type=float, default=None, help="stop after this much plant time, s")
     run.add_argument("--rpdo-timeout", type=float, default=None, help="drive and cylinder RPDO timeout, s")
     run.add_argument("--auto-start", action="store_true", help="nodes start NMT operational")
+    run.add_argument(
+        "--plant",
+        default=DEFAULT_PLANT_PROFILE,
+        help=f"plant profile: ideal, bitnaza or a .toml file (default {DEFAULT_PLANT_PROFILE})",
+    )
+    run.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the plant's random models (default: [emulator] ins_seed, 0)",
+    )
     run.add_argument("--summary", type=Path, default=None, help="write a JSON summary here at exit")
     run.add_argument("-v", "--verbose", action="store_true", help="log every status line and warning")
     return parser
@@ -107,7 +120,18 @@ def run(args: argparse.Namespace) -> int:
         params = load_robot_params(args.robot)
         scenario = load_scenario(args.scenario, wheel_radius_m=params.wheel_radius_m)
         check_consistency(can_cfg, params)
-    except (ConfigError, EmulatorConfigError, RobotParamsError, ScenarioError, ValueError, OSError) as exc:
+        plant = load_plant_profile(args.plant)
+        if args.seed is not None and args.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    except (
+        ConfigError,
+        EmulatorConfigError,
+        PlantProfileError,
+        RobotParamsError,
+        ScenarioError,
+        ValueError,
+        OSError,
+    ) as exc:
         print(f"plant-emulator: {exc}", file=sys.stderr)
         return 2
 
@@ -118,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
 
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
-        return _serve(args, can_cfg, emu_cfg, params, scenario, lambda: stop["flag"])
+        return _serve(args, can_cfg, emu_cfg, params, scenario, lambda: stop["flag"], plant)
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -131,6 +155,7 @@ def _serve(
     params: RobotParams,
     scenario: Scenario,
     should_stop: Callable[[], bool],
+    plant: PlantProfile | None = None,
 ) -> int:
     """Open the buses and run the emulator until ``should_stop()`` or ``--duration``."""
     try:
@@ -139,9 +164,10 @@ def _serve(
         print(f"plant-emulator: cannot open the CAN buses: {exc}", file=sys.stderr)
         return 3
     with buses:
-        emu = Emulator(can_cfg, params, scenario, buses, emu_cfg)
+        emu = Emulator(can_cfg, params, scenario, buses, emu_cfg, plant=plant, seed=args.seed)
         print(
-            f"plant-emulator: scenario {scenario.name}, clock {emu_cfg.clock}, "
+            f"plant-emulator: scenario {scenario.name}, plant {emu.plant.name} (seed {emu.models.seed}), "
+            f"clock {emu_cfg.clock}, "
             + ", ".join(f"{n}={b.interface}:{b.channel}" for n, b in can_cfg.buses.items()),
             file=sys.stderr,
             flush=True,
@@ -165,6 +191,7 @@ def _serve(
                         "cpu_s": cpu,
                         "codec_errors": dict(emu.codec.errors),
                         "stats": dict(emu.stats),
+                        "plant": emu.models.summary(),
                     },
                     indent=2,
                 )

@@ -15,6 +15,10 @@ import numpy as np
 from plant_emulator.cia402 import Cia402StateMachine, DriveState, NmtState, NmtStateMachine, SyncRpdoNode
 from plant_emulator.drive import EMCY_RPDO_TIMEOUT
 
+SETTLED_M = 1e-7
+"""A cylinder with a position loop within this of its goal is there, m (0.1 um, a tenth of the encoder
+increment)."""
+
 
 @dataclass(frozen=True)
 class CylinderConfig:
@@ -55,12 +59,26 @@ def follow_target(
     velocity_limit_m_s: float | np.ndarray,
     stroke_min_m: float | np.ndarray,
     stroke_max_m: float | np.ndarray,
+    time_constant_s: float = 0.0,
 ) -> np.ndarray:
-    """New cylinder positions after ``dt_s``: move towards the target clamped to the stroke, at most
-    ``velocity_limit_m_s * dt_s`` per step (a trapezoid without acceleration limit)."""
+    """New cylinder positions after ``dt_s``: move towards the target clamped to the stroke.
+
+    ``time_constant_s`` = 0: at most ``velocity_limit_m_s * dt_s`` per step (a trapezoid without
+    acceleration limit). ``time_constant_s`` = tau > 0: a proportional position loop, velocity
+    e / tau for the remaining error e, saturated at the velocity limit; the step is the exact solution
+    for a goal held over ``dt_s`` (at the limit until |e| = v tau, then e decays as exp(-t / tau)).
+    """
     goal = np.clip(target_m, stroke_min_m, stroke_max_m)
-    step = np.asarray(velocity_limit_m_s) * dt_s
-    return np.clip(position_m + np.clip(goal - position_m, -step, step), stroke_min_m, stroke_max_m)
+    v = np.asarray(velocity_limit_m_s)
+    if time_constant_s <= 0.0:
+        step = v * dt_s
+        return np.clip(position_m + np.clip(goal - position_m, -step, step), stroke_min_m, stroke_max_m)
+    err = goal - position_m
+    mag = np.abs(err)
+    t_sat = np.clip((mag - v * time_constant_s) / v, 0.0, dt_s)  # time spent at the velocity limit
+    mag_left = (mag - v * t_sat) * np.exp(-(dt_s - t_sat) / time_constant_s)
+    mag_left = np.where(mag_left < SETTLED_M, 0.0, mag_left)  # settled: stop (no endless leg updates)
+    return np.clip(goal - np.sign(err) * mag_left, stroke_min_m, stroke_max_m)
 
 
 @dataclass(frozen=True)

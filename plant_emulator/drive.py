@@ -26,6 +26,11 @@ class DriveConfig:
         encoder_counts_per_rev: position resolution of the motor encoder, increments per motor revolution.
         gear_ratio: motor revolutions per wheel revolution (Table 1: 40:1).
         rpdo_timeout_s: an enabled drive that receives no RPDO for this long faults (CiA 301 code 0x8250).
+        torque_time_constant_s: first-order lag of the produced torque behind the slewed set-point (the
+            torque loop), s; 0: none (the torque is the slewed set-point).
+        torque_ripple_fraction: relative amplitude a of the torque ripple T (1 + a sin(n theta + phi)),
+            theta the motor angle; 0: none.
+        torque_ripple_per_rev: ripple cycles n per motor revolution.
     """
 
     max_torque_nm: float = 10.0
@@ -33,6 +38,9 @@ class DriveConfig:
     encoder_counts_per_rev: int = 16384
     gear_ratio: float = 40.0
     rpdo_timeout_s: float = 0.1
+    torque_time_constant_s: float = 0.0
+    torque_ripple_fraction: float = 0.0
+    torque_ripple_per_rev: int = 1
 
     def __post_init__(self) -> None:
         if not self.max_torque_nm > 0:
@@ -45,6 +53,12 @@ class DriveConfig:
             raise ValueError(f"gear_ratio must be > 0, got {self.gear_ratio}")
         if not self.rpdo_timeout_s > 0:
             raise ValueError(f"rpdo_timeout_s must be > 0, got {self.rpdo_timeout_s}")
+        if not self.torque_time_constant_s >= 0:
+            raise ValueError(f"torque_time_constant_s must be >= 0, got {self.torque_time_constant_s}")
+        if not 0 <= self.torque_ripple_fraction < 1:
+            raise ValueError(f"torque_ripple_fraction must be in [0, 1), got {self.torque_ripple_fraction}")
+        if self.torque_ripple_per_rev < 1:
+            raise ValueError(f"torque_ripple_per_rev must be >= 1, got {self.torque_ripple_per_rev}")
 
 
 @dataclass(frozen=True)
@@ -90,6 +104,8 @@ class WheelDrive(SyncRpdoNode):
     _pending: tuple[int, float] | None = None
     _last_rx_s: float | None = None
     _prev_sample: tuple[float, int] | None = None
+    ripple_phase_rad: float = 0.0  # phase phi of the torque ripple (drawn per drive from the run's seed)
+    torque_reference_nm: float = 0.0  # slewed set-point the torque loop follows (with a torque lag)
 
     # --- communication -------------------------------------------------------------------------------------
     def receive_rpdo(self, controlword: int, target_torque_nm: float, now_s: float) -> bool:
@@ -135,19 +151,35 @@ class WheelDrive(SyncRpdoNode):
         self._last_rx_s = None
         self.faults += 1
 
-    def update(self, dt_s: float) -> float:
+    def update(self, dt_s: float, motor_angle_rad: float | None = None) -> float:
         """Advance the drive's torque by ``dt_s``: the motor torque produced during this step, N m.
 
         0 unless OPERATION ENABLED; saturated to +-max_torque_nm and slew-limited to
-        torque_rate_limit_nm_per_s.
+        torque_rate_limit_nm_per_s; with ``torque_time_constant_s`` > 0 the torque actual follows the
+        slewed set-point with that first-order lag (exact for a set-point held over the step). The torque
+        actual (what TPDO1 reports, from the motor current) has no ripple; the produced torque is
+        torque actual x (1 + a sin(n theta + phi)) at ``motor_angle_rad`` (default: the encoder's angle).
         """
         cfg = self.config
         if self.sm.operation_enabled:
             goal = min(max(self.target_torque_nm, -cfg.max_torque_nm), cfg.max_torque_nm)
             step = cfg.torque_rate_limit_nm_per_s * dt_s
-            self.torque_actual_nm += min(max(goal - self.torque_actual_nm, -step), step)
+            if cfg.torque_time_constant_s > 0:
+                ref = self.torque_reference_nm
+                self.torque_reference_nm = ref + min(max(goal - ref, -step), step)
+                k = 1.0 - math.exp(-dt_s / cfg.torque_time_constant_s)
+                self.torque_actual_nm += (self.torque_reference_nm - self.torque_actual_nm) * k
+            else:
+                self.torque_actual_nm += min(max(goal - self.torque_actual_nm, -step), step)
         else:
             self.torque_actual_nm = 0.0
+            self.torque_reference_nm = 0.0
+        if cfg.torque_ripple_fraction > 0:
+            theta = self.motor_angle_rad if motor_angle_rad is None else motor_angle_rad
+            ripple = cfg.torque_ripple_fraction * math.sin(
+                cfg.torque_ripple_per_rev * theta + self.ripple_phase_rad
+            )
+            return self.torque_actual_nm * (1.0 + ripple)
         return self.torque_actual_nm
 
     def rotate(self, dt_s: float, mean_wheel_speed_rad_s: float) -> None:

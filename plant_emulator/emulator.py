@@ -39,9 +39,11 @@ from hil_gateway.world.geodesy import EnuOrigin
 from plant_emulator.cia402 import DriveState, NmtState
 from plant_emulator.clock import CLOCK_MODES, LockstepClock, RealtimeClock, make_clock
 from plant_emulator.cylinder import CylinderConfig, CylinderDrive
-from plant_emulator.drive import DriveConfig, WheelDrive
-from plant_emulator.ins import InsConfig, InsModel, InsSolution
-from plant_emulator.physics import PhysicsOptions, PlantPhysics
+from plant_emulator.devices import advance_with_drives, plant_models
+from plant_emulator.drive import WheelDrive
+from plant_emulator.ins import InsModel, InsSolution
+from plant_emulator.physics import PlantPhysics
+from plant_emulator.profile import DEFAULT_PLANT_PROFILE, PlantProfile, load_plant_profile
 
 log = logging.getLogger(__name__)
 
@@ -213,6 +215,9 @@ class Emulator:
         codec: the CAN codec (default: ``Codec(can_cfg)``).
         on_period: optional callback ``f(emulator)`` after every control period of plant time (e.g. the
             perception stand-in).
+        plant: the plant profile (default: ``DEFAULT_PLANT_PROFILE``): model mismatch, drive, cylinder and
+            INS imperfections (``plant_emulator.devices.plant_models``).
+        seed: the run's seed for every random model (default: ``[emulator] ins_seed``).
     """
 
     def __init__(
@@ -224,6 +229,8 @@ class Emulator:
         config: EmulatorConfig | None = None,
         codec: Codec | None = None,
         on_period: Callable[[Emulator], None] | None = None,
+        plant: PlantProfile | None = None,
+        seed: int | None = None,
     ) -> None:
         check_consistency(can_cfg, params)
         self.cfg = can_cfg
@@ -237,27 +244,57 @@ class Emulator:
         self.clock: RealtimeClock | LockstepClock = make_clock(self.config.clock, self.period_s)
         self.stats: Counter = Counter()
 
+        c = self.config
+        if c.origin_lat_deg is not None:
+            origin = EnuOrigin(c.origin_lat_deg, c.origin_lon_deg, c.origin_height_m or 0.0)
+        else:
+            lat, lon, h = getattr(scenario, "origin", (39.970, 116.316, 50.0))
+            origin = EnuOrigin(lat, lon, h)
+        # the profile and the seed give the plant's models; non-zero [emulator] ins_* replace its INS figures
+        ins_overrides: dict[str, float] = {
+            k: v
+            for k, v in (
+                ("latency_s", c.ins_latency_s),
+                ("position_noise_m", c.ins_position_noise_m),
+                ("velocity_noise_mps", c.ins_velocity_noise_mps),
+                ("attitude_noise_rad", c.ins_attitude_noise_rad),
+                ("heading_noise_rad", c.ins_attitude_noise_rad),
+            )
+            if v > 0
+        }
+        self.plant = plant if plant is not None else load_plant_profile(DEFAULT_PLANT_PROFILE)
+        self.models = plant_models(
+            params,
+            self.plant,
+            c.ins_seed if seed is None else seed,
+            can_cfg,
+            origin,
+            dt_s=c.dt_s,
+            substeps=c.substeps,
+            torque_rate_limit_nm_per_s=c.torque_rate_limit_nm_per_s,
+            encoder_counts_per_rev=c.encoder_increments_per_rev,
+            drive_rpdo_timeout_s=c.drive_rpdo_timeout_s,
+            ins_overrides=ins_overrides,
+        )
+        plant_params = self.models.params
+
         x0 = np.asarray(scenario.initial_state, float).copy()
         if self.config.start == "rest":
             x0[3:] = 0.0
         self.physics = PlantPhysics(
-            params,
+            plant_params,
             scenario,
             self.config.dt_s,
-            PhysicsOptions(substeps=self.config.substeps),
+            self.models.physics_options,
             initial_state=x0,
         )
 
         d = can_cfg.drives
-        drive_cfg = DriveConfig(
-            max_torque_nm=params.motor_torque_max_nm,
-            torque_rate_limit_nm_per_s=self.config.torque_rate_limit_nm_per_s,
-            encoder_counts_per_rev=self.config.encoder_increments_per_rev or d.encoder_increments_per_rev,
-            gear_ratio=d.gear_ratio,
-            rpdo_timeout_s=self.config.drive_rpdo_timeout_s,
-        )
-        self.drives = [WheelDrive(node_id=n, config=drive_cfg) for n in d.nodes]
-        lp = params.leg
+        self.drives = [
+            WheelDrive(node_id=n, config=self.models.drive, ripple_phase_rad=self.models.ripple_phases_rad[i])
+            for i, n in enumerate(d.nodes)
+        ]
+        lp = plant_params.leg
         cyl_cfg = CylinderConfig(
             velocity_limit_m_s=lp.cylinder_speed_max_mps,
             stroke_min_m=lp.stroke_min_m,
@@ -277,25 +314,7 @@ class Emulator:
         ]
         self._targets_dirty = True
 
-        c = self.config
-        if c.origin_lat_deg is not None:
-            origin = EnuOrigin(c.origin_lat_deg, c.origin_lon_deg, c.origin_height_m or 0.0)
-        else:
-            lat, lon, h = getattr(scenario, "origin", (39.970, 116.316, 50.0))
-            origin = EnuOrigin(lat, lon, h)
-        self.ins = InsModel(
-            InsConfig(
-                origin=origin,
-                inspvacmp_rate_hz=can_cfg.ins.inspvacmp_rate_hz,
-                position_rapid_rate_hz=can_cfg.ins.rapid_rate_hz,
-                cog_sog_rate_hz=can_cfg.ins.rapid_rate_hz,
-                latency_s=c.ins_latency_s,
-                position_noise_m=c.ins_position_noise_m,
-                velocity_noise_mps=c.ins_velocity_noise_mps,
-                attitude_noise_rad=c.ins_attitude_noise_rad,
-                seed=c.ins_seed,
-            )
-        )
+        self.ins = InsModel(self.models.ins)
         self.last_ins: InsSolution | None = None
         self._cog_sid = 0
 
@@ -514,12 +533,8 @@ class Emulator:
             k = ph.steps
             m = min(round((t_target_s - now) / dt), chunk - k % chunk, per_period - k % per_period)
             m = max(1, m)
-            torques = [[drive.update(dt) for drive in self.drives] for _ in range(m)]
-            xs = ph.advance_steps(torques)
+            xs = advance_with_drives(ph, self.drives, m)
             for j in range(1, m + 1):
-                w_mean = 0.5 * (xs[j - 1, 6:10] + xs[j, 6:10])
-                for i, drive in enumerate(self.drives):
-                    drive.rotate(dt, float(w_mean[i]))
                 self._periodic((k + j) * dt, xs[j])
 
     def _log_timeout(self, group: str, node: WheelDrive | CylinderDrive) -> None:
@@ -570,21 +585,7 @@ class Emulator:
         if name == "inspvacmp":
             self._send(
                 "ins",
-                lambda: self.codec.encode_ins_pva(
-                    gps_week_time_s=sol.gps_seconds,
-                    ins_status=sol.ins_status,
-                    position_type=sol.position_type,
-                    latitude_deg=sol.lat_deg,
-                    longitude_deg=sol.lon_deg,
-                    height_m=sol.height_m,
-                    vel_north_mps=sol.north_mps,
-                    vel_east_mps=sol.east_mps,
-                    vel_up_mps=sol.up_mps,
-                    roll_rad=sol.roll_rad,
-                    pitch_rad=sol.pitch_rad,
-                    azimuth_rad=sol.azimuth_rad,
-                    azimuth_rate_radps=sol.azimuth_rate_rad_s,
-                ),
+                lambda: self.codec.encode_ins_pva(**sol.inspvacmp_fields()),
                 "inspvacmp",
             )
         elif name == "position_rapid":

@@ -3,9 +3,14 @@
 Three outputs, each at its own rate (plant time): INSPVACMP (50 Hz default), NMEA 2000 PGN 129025
 position rapid update and PGN 129026 COG & SOG rapid update (10 Hz each by default). Latitude / longitude
 come from the plant's local east-north-up position around a configurable origin (default: the paper's test
-site 39.970 N, 116.316 E, section 4.3, whose E/N labels the paper swaps). Optional white noise on
-position, velocity and attitude, and a fixed latency (a solution measured at t is emitted at t + latency).
-Values are SI (m, m/s, rad, rad/s) except latitude / longitude in degrees; the CAN codec scales them.
+site 39.970 N, 116.316 E, section 4.3, whose E/N labels the paper swaps). Optional errors on position,
+velocity, roll / pitch and heading, each a first-order Gauss-Markov process (:class:`GaussMarkov`: an RMS
+and a correlation time; correlation time 0 = white noise, a new draw per solution), and a fixed latency:
+a solution measured at t is emitted at t + latency and carries the GNSS time of t (``gps_seconds``, the
+INSPVACMP MessageTime field), as SPAN stamps a solution with its time of validity. The azimuth rate is
+exact (the SPAN-CPT's KVH fibre-optic gyro: 0.0667 deg/sqrt(h) angular random walk, 1 deg/h in-run bias;
+negligible here). Values are SI (m, m/s, rad, rad/s) except latitude / longitude in degrees; the CAN codec
+scales them.
 """
 
 from __future__ import annotations
@@ -35,7 +40,11 @@ class InsConfig:
         origin: WGS84 origin of the world frame (X east, Y north), deg, deg, m.
         inspvacmp_rate_hz, position_rapid_rate_hz, cog_sog_rate_hz: output rates, Hz (0 disables one).
         latency_s: delay from measurement to output, s.
-        position_noise_m, velocity_noise_mps, attitude_noise_rad: 1-sigma white noise (0 = exact).
+        position_noise_m, velocity_noise_mps, attitude_noise_rad: RMS error per axis (east / north / up;
+            roll / pitch / heading), 0 = exact.
+        heading_noise_rad: RMS heading error; None: ``attitude_noise_rad``.
+        position_correlation_s, velocity_correlation_s, attitude_correlation_s, heading_correlation_s:
+            correlation times of the Gauss-Markov errors, s (0: white; heading None: the attitude's).
         seed: seed of the noise generator (runs are reproducible).
         gps_epoch_s: GPS time at plant time 0, s since the GPS epoch.
         ins_status, position_type: the enumerations the receiver reports (solution good, INS RTK fixed).
@@ -50,6 +59,11 @@ class InsConfig:
     velocity_noise_mps: float = 0.0
     attitude_noise_rad: float = 0.0
     seed: int = 0
+    heading_noise_rad: float | None = None
+    position_correlation_s: float = 0.0
+    velocity_correlation_s: float = 0.0
+    attitude_correlation_s: float = 0.0
+    heading_correlation_s: float | None = None
     gps_epoch_s: float = DEFAULT_GPS_EPOCH_S
     ins_status: int = INS_STATUS_SOLUTION_GOOD
     position_type: int = POS_TYPE_INS_RTKFIXED
@@ -59,10 +73,32 @@ class InsConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"ins.{name} must be >= 0 Hz, got {v}")
-        for name in ("latency_s", "position_noise_m", "velocity_noise_mps", "attitude_noise_rad"):
+        for name in (
+            "latency_s",
+            "position_noise_m",
+            "velocity_noise_mps",
+            "attitude_noise_rad",
+            "heading_noise_rad",
+            "position_correlation_s",
+            "velocity_correlation_s",
+            "attitude_correlation_s",
+            "heading_correlation_s",
+        ):
             v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
+            if v is not None and not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"ins.{name} must be >= 0, got {v}")
+
+    @property
+    def heading_rms_rad(self) -> float:
+        """RMS heading error, rad (``heading_noise_rad``, else ``attitude_noise_rad``)."""
+        return self.attitude_noise_rad if self.heading_noise_rad is None else self.heading_noise_rad
+
+    @property
+    def heading_tau_s(self) -> float:
+        """Correlation time of the heading error, s."""
+        return (
+            self.attitude_correlation_s if self.heading_correlation_s is None else self.heading_correlation_s
+        )
 
 
 @dataclass(frozen=True)
@@ -96,6 +132,25 @@ class InsSolution:
     ins_status: int
     position_type: int
 
+    def inspvacmp_fields(self) -> dict[str, float | int]:
+        """Keyword arguments of ``Codec.encode_ins_pva`` for this solution (MessageTime = the GNSS time
+        of the measurement, not of the sending)."""
+        return {
+            "gps_week_time_s": self.gps_seconds,
+            "ins_status": self.ins_status,
+            "position_type": self.position_type,
+            "latitude_deg": self.lat_deg,
+            "longitude_deg": self.lon_deg,
+            "height_m": self.height_m,
+            "vel_north_mps": self.north_mps,
+            "vel_east_mps": self.east_mps,
+            "vel_up_mps": self.up_mps,
+            "roll_rad": self.roll_rad,
+            "pitch_rad": self.pitch_rad,
+            "azimuth_rad": self.azimuth_rad,
+            "azimuth_rate_radps": self.azimuth_rate_rad_s,
+        }
+
     @property
     def sog_mps(self) -> float:
         """Speed over ground, m/s (PGN 129026)."""
@@ -111,6 +166,37 @@ OUTPUTS: tuple[str, ...] = ("inspvacmp", "position_rapid", "cog_sog")
 
 
 @dataclass
+class GaussMarkov:
+    """``n`` independent first-order Gauss-Markov errors with RMS ``rms`` and correlation time ``tau_s``.
+
+    e(t + dt) = a e(t) + rms sqrt(1 - a^2) w, a = exp(-dt / tau), w ~ N(0, 1): stationary, so every
+    sample has standard deviation ``rms`` and neighbours correlate as exp(-dt / tau). The first sample is
+    drawn from the stationary distribution. ``tau_s`` = 0: white noise (a = 0, a new draw each sample).
+    ``rms`` = 0: zero, and no random numbers are drawn.
+    """
+
+    n: int
+    rms: float
+    tau_s: float
+    value: np.ndarray | None = None
+    _t_s: float | None = None
+
+    def sample(self, t_s: float, rng: np.random.Generator) -> np.ndarray:
+        """The errors at time ``t_s`` (non-decreasing from call to call), shape (n,)."""
+        if self.rms <= 0.0:
+            return np.zeros(self.n)
+        w = rng.standard_normal(self.n)
+        if self.value is None or self.tau_s <= 0.0:
+            self.value = self.rms * w
+        else:
+            dt = max(0.0, t_s - (self._t_s if self._t_s is not None else t_s))
+            a = math.exp(-dt / self.tau_s)
+            self.value = a * self.value + self.rms * math.sqrt(max(0.0, 1.0 - a * a)) * w
+        self._t_s = t_s
+        return self.value.copy()
+
+
+@dataclass
 class InsModel:
     """Schedules and produces the receiver's outputs from plant states.
 
@@ -122,9 +208,18 @@ class InsModel:
     _next_due_s: dict[str, float] = field(default_factory=dict)
     _queue: deque = field(default_factory=deque)
     _rng: np.random.Generator = field(init=False)
+    _errors: dict[str, GaussMarkov] = field(init=False)
 
     def __post_init__(self) -> None:
-        self._rng = np.random.default_rng(self.config.seed)
+        c = self.config
+        self._rng = np.random.default_rng(c.seed)
+        # drawn in this order per solution (white: the same numbers as the white-noise model before)
+        self._errors = {
+            "position": GaussMarkov(3, c.position_noise_m, c.position_correlation_s),
+            "velocity": GaussMarkov(3, c.velocity_noise_mps, c.velocity_correlation_s),
+            "roll_pitch": GaussMarkov(2, c.attitude_noise_rad, c.attitude_correlation_s),
+            "heading": GaussMarkov(1, c.heading_rms_rad, c.heading_tau_s),
+        }
         # first output one period after start, then on the grid k / rate
         self._next_due_s = {n: (1.0 / self._rate(n) if self._rate(n) > 0 else math.inf) for n in OUTPUTS}
 
@@ -140,7 +235,7 @@ class InsModel:
         """The solution for plant state ``state`` = (X, Y, psi, vx, vy, r, ...) at plant time ``t_s``.
 
         ``grade_rad`` (road grade under the robot, positive uphill) becomes the pitch; ``up_m`` the height
-        above the origin. Noise is added here when configured.
+        above the origin. The errors (``InsConfig``) are added here; each call advances them to ``t_s``.
         """
         c = self.config
         x, y, psi, vx, vy, r = (float(v) for v in state[:6])
@@ -149,16 +244,15 @@ class InsModel:
         up = 0.0
         roll = 0.0
         pitch = grade_rad
+        err = {name: gm.sample(t_s, self._rng) for name, gm in self._errors.items()}
         if c.position_noise_m > 0:
-            x, y, up_m = (v + c.position_noise_m * self._rng.standard_normal() for v in (x, y, up_m))
+            x, y, up_m = (float(v + e) for v, e in zip((x, y, up_m), err["position"], strict=True))
         if c.velocity_noise_mps > 0:
-            east, north, up = (
-                v + c.velocity_noise_mps * self._rng.standard_normal() for v in (east, north, up)
-            )
+            east, north, up = (float(v + e) for v, e in zip((east, north, up), err["velocity"], strict=True))
         if c.attitude_noise_rad > 0:
-            roll, pitch, psi = (
-                v + c.attitude_noise_rad * self._rng.standard_normal() for v in (roll, pitch, psi)
-            )
+            roll, pitch = (float(v + e) for v, e in zip((roll, pitch), err["roll_pitch"], strict=True))
+        if c.heading_rms_rad > 0:
+            psi += float(err["heading"][0])
         lat, lon, h = enu_to_geodetic(x, y, up_m, c.origin)
         gps = c.gps_epoch_s + t_s
         week = int(gps // SECONDS_PER_WEEK)

@@ -4,8 +4,8 @@
 eqs 3-8, RK4) at ``dt_s`` (1 ms default, i.e. 1 kHz) with:
 
 - motor torques as the drives produce them (held over a step),
-- 24 cylinders following their targets at the velocity limit within the stroke limits
-  (:func:`plant_emulator.cylinder.follow_target`),
+- 24 cylinders following their targets at the velocity limit within the stroke limits, optionally
+  through a first-order position loop (:func:`plant_emulator.cylinder.follow_target`),
 - the wheel poses from the cylinders through the Stewart forward kinematics (``leg_fk``, Newton from the
   previous pose), refreshed every ``leg_update_period_s``: the leg yaws are the steering angles delta_i
   (eqs 1-2) and the mean lateral offset widens the track d in the model's p,
@@ -48,11 +48,14 @@ class PhysicsOptions:
         substeps: RK4 sub-steps per ``dt_s`` inside the plant step (stiff wheel slip, see dynamics.py).
         leg_update_period_s: how often leg_fk refreshes the wheel poses, s (only when a cylinder moved).
         contact_check_period_s: how often grade and obstacle contacts are evaluated, s.
+        cylinder_time_constant_s: position-loop time constant of the cylinders, s (0: they run at the
+            velocity limit to their targets; see :func:`plant_emulator.cylinder.follow_target`).
     """
 
     substeps: int = 8
     leg_update_period_s: float = 0.005
     contact_check_period_s: float = 0.005
+    cylinder_time_constant_s: float = 0.0
 
 
 @dataclass
@@ -248,7 +251,15 @@ class PlantPhysics:
         if not np.array_equal(self.cylinder_positions_m, self._cyl_target):
             lo, hi = self._stroke
             # m steps of the velocity limit towards a fixed goal = one step of m dt
-            new = follow_target(self.cylinder_positions_m, self._cyl_target, m * dt, self._cyl_speed, lo, hi)
+            new = follow_target(
+                self.cylinder_positions_m,
+                self._cyl_target,
+                m * dt,
+                self._cyl_speed,
+                lo,
+                hi,
+                self.options.cylinder_time_constant_s,
+            )
             for i, bound in enumerate(self._bound_target):
                 if bound is not None:
                     if np.array_equal(bound, self._cyl_target[i]):

@@ -19,8 +19,10 @@ from plant_emulator.cia402 import (
     CONTROLWORD_SHUTDOWN,
 )
 from plant_emulator.emulator import Emulator, EmulatorConfig, EmulatorConfigError
+from plant_emulator.profile import load_plant_profile
 
 PARAMS = load_robot_params()
+IDEAL = load_plant_profile("ideal")  # these tests compare the plant with the controller's model
 _channels = itertools.count()
 
 
@@ -38,7 +40,7 @@ def bench():
     sc = load_scenario("test4")
     emu_buses = CanBuses(cfg)
     cli_buses = CanBuses(cfg)
-    emu = Emulator(cfg, PARAMS, sc, emu_buses, EmulatorConfig(clock="lockstep", start="rest"))
+    emu = Emulator(cfg, PARAMS, sc, emu_buses, EmulatorConfig(clock="lockstep", start="rest"), plant=IDEAL)
     client = BenchClient(cfg, cli_buses, pump=lambda: emu.poll(0.0))
     yield emu, client
     emu_buses.shutdown()
@@ -135,7 +137,9 @@ def test_cylinder_moves_at_the_velocity_limit_and_stops_at_the_stroke(bench):
     emu, client = bench
     short = dataclasses.replace(PARAMS.leg, stroke_max_m=0.06)
     params = dataclasses.replace(PARAMS, leg=short)
-    emu2 = Emulator(emu.cfg, params, emu.scenario, emu.buses, EmulatorConfig(clock="lockstep", start="rest"))
+    emu2 = Emulator(
+        emu.cfg, params, emu.scenario, emu.buses, EmulatorConfig(clock="lockstep", start="rest"), plant=IDEAL
+    )
     client.pump = lambda: emu2.poll(0.0)
     client.nmt("start")
     tp = [f"LEG1_CYL{c}_TPDO1" for c in range(1, 7)]
@@ -219,7 +223,9 @@ def test_realtime_clock_follows_the_wall_clock(bench):
     import time
 
     emu, client = bench
-    rt = Emulator(emu.cfg, PARAMS, emu.scenario, emu.buses, EmulatorConfig(clock="realtime", start="rest"))
+    rt = Emulator(
+        emu.cfg, PARAMS, emu.scenario, emu.buses, EmulatorConfig(clock="realtime", start="rest"), plant=IDEAL
+    )
     client.pump = lambda: rt.poll(0.0)
     client.nmt("start")
     t0 = time.monotonic()

@@ -30,7 +30,8 @@ def test_unknown_scenario_is_a_clear_error(capsys):
 
 def test_short_realtime_run_writes_a_summary(tmp_path):
     out = tmp_path / "summary.json"
-    args = ["run", "--bus", "virtual", "--channel", "cli_run", "--duration", "0.2", "--summary", str(out)]
+    args = ["run", "--bus", "virtual", "--channel", "cli_run", "--duration", "0.2", "--plant", "ideal"]
+    args += ["--summary", str(out)]
     assert main(args) == 0
     s = json.loads(out.read_text())
     assert abs(s["t_s"] - 0.2) < 0.011

@@ -45,7 +45,7 @@ class Running:
         self.summary = tmp / "summary.json"
         cmd = [str(BIN / "plant-emulator"), "run", "--scenario", "test4", "--bus", "socketcan"]
         cmd += ["--channel", vcan0, "--leg-channel", vcan1, "--clock", "lockstep", "--start", "rest"]
-        cmd += ["--summary", str(self.summary), *extra]
+        cmd += ["--plant", "ideal", "--summary", str(self.summary), *extra]  # compared with the model
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         self.client.collect(ALL_NODES, timeout_s=60.0)
         first = {}
