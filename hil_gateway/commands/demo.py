@@ -27,6 +27,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--perception-latency-s", type=float, default=0.1)
     parser.add_argument("--perception-range-m", type=float, default=None)
     parser.add_argument("--no-plots", action="store_true")
+    from plant_emulator.profile import DEFAULT_PLANT_PROFILE
+
+    parser.add_argument(
+        "--plant",
+        default=DEFAULT_PLANT_PROFILE,
+        help=f"plant profile: ideal, bitnaza or a .toml file (default {DEFAULT_PLANT_PROFILE})",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the plant's random models (default 0)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -43,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
         perception_latency_s=args.perception_latency_s,
         perception_range_m=args.perception_range_m,
         plots=not args.no_plots,
+        plant=args.plant,
+        seed=args.seed,
     )
     try:
         res = run_demo(opts)

@@ -27,6 +27,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--plant-surface", help="road surface of the plant (model mismatch; default: scenario's)"
     )
     parser.add_argument("--plant-mass-kg", type=float, help="robot mass of the plant (model mismatch), kg")
+    from plant_emulator.profile import DEFAULT_PLANT_PROFILE
+
+    parser.add_argument(
+        "--plant",
+        default=DEFAULT_PLANT_PROFILE,
+        help=f"plant profile: ideal, bitnaza or a .toml file (default {DEFAULT_PLANT_PROFILE})",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the plant's random models (default 0)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,12 +46,17 @@ def run(args: argparse.Namespace) -> int:
     from hil_gateway.hil.sim import run_closed_loop
     from hil_gateway.model.params import RobotParamsError, load_robot_params
     from hil_gateway.world.scenario import ScenarioError, load_scenario
+    from plant_emulator.profile import PlantProfileError, load_plant_profile
 
     try:
         params = load_robot_params(args.robot)
         scenario = load_scenario(args.scenario, wheel_radius_m=params.wheel_radius_m)
-    except (ScenarioError, RobotParamsError) as e:
+        plant = load_plant_profile(args.plant)
+    except (ScenarioError, RobotParamsError, PlantProfileError) as e:
         print(f"hil-gateway sim: {e}", file=sys.stderr)
+        return 2
+    if args.seed < 0:
+        print("hil-gateway sim: --seed must be >= 0", file=sys.stderr)
         return 2
     if args.duration is not None and not args.duration > 0:
         print("hil-gateway sim: --duration must be > 0", file=sys.stderr)
@@ -70,6 +83,8 @@ def run(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         plant_params=plant_params,
         plant_surface=args.plant_surface,
+        plant=plant,
+        seed=args.seed,
     )
     out: Path = args.out
     write_metrics(result.metrics, out)
@@ -81,6 +96,6 @@ def run(args: argparse.Namespace) -> int:
         "scenario completed cycles max_abs_error_x_m max_abs_error_y_m max_abs_error_yaw_deg solve_ms_median "
         "solve_ms_p99 fallbacks gamma_active_s collisions max_abs_slip"
     ).split()
-    print(json.dumps({k: m[k] for k in keys}, indent=1))
+    print(json.dumps({k: m[k] for k in keys} | {"plant": f"{plant.name} (seed {args.seed})"}, indent=1))
     print(f"wrote {out / 'metrics.json'}, {out / 'run_log.npz'}" + ("" if args.no_plots else " and plots"))
     return 0 if m["completed"] and not m["diverged"] else 1

@@ -3,7 +3,8 @@
 Only this package (and the command modules above it) imports both the gateway and ``plant_emulator``.
 
 Modules:
-    sim                 closed loop without CAN: controller + plant physics
+    sim                 closed loop without CAN: controller + plant (a plant profile applied)
+    sensor_link         the gateway's feedback path without a bus (codec round trip -> StateEstimator)
     bench               solver benchmark on a recorded trajectory
     report              metrics.json and plots of a run
     demo                end-to-end HIL run: service + plant emulator + perception stand-in

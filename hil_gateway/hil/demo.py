@@ -65,6 +65,8 @@ class DemoOptions:
         run_limit_s: end the run at this run-clock time at the latest, s (None: duration + 20 s). The
             mission time stands still during a safe stop, so a stopped run ends here.
         max_wall_s: give up (and report not completed) after this wall time, s.
+        plant: plant profile name or file (None: ``DEFAULT_PLANT_PROFILE``).
+        seed: seed of the plant's random models.
     """
 
     scenario: str = "test4"
@@ -82,6 +84,8 @@ class DemoOptions:
     service: ServiceConfig | None = None
     run_limit_s: float | None = None
     max_wall_s: float = 1800.0
+    plant: str | None = None
+    seed: int = 0
 
 
 def free_tcp_port() -> int:
@@ -119,7 +123,11 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     )
     from hil_gateway.perception.zenoh_link import load_config
     from plant_emulator.emulator import EmulatorConfig
+    from plant_emulator.profile import load_plant_profile
 
+    plant = load_plant_profile(opts.plant)  # a bad profile fails before anything starts
+    if opts.seed < 0:
+        raise ValueError(f"seed must be >= 0, got {opts.seed}")
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(opts.scenario)
@@ -178,7 +186,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 stack, cfg, can_cfg, scenario, zenoh_listen=[endpoint], zenoh_connect=[], pump=pump
             )
             perception = make_perception()
-            side = PlantSide(*side_args, perception, opts.faults, direct)
+            side = PlantSide(*side_args, perception, opts.faults, direct, plant=plant, seed=opts.seed)
             if opts.clock == "realtime":
                 emu_thread = threading.Thread(
                     target=side.emulator.run, kwargs={"should_stop": emu_stop.is_set}, daemon=True
@@ -208,6 +216,10 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 str(rep_path),
                 "--ready-file",
                 str(ready),
+                "--plant",
+                plant.source,
+                "--seed",
+                str(opts.seed),
             ]
             if opts.perception_range_m is not None:
                 cmd += ["--perception-range-m", str(opts.perception_range_m)]
@@ -237,6 +249,10 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             time.sleep(0.02)
         sched = make_scheduler(cfg, period)
         resumes = sorted(opts.resume_at_s)
+        # errors on the plant's true pose where the plant is in this process and in step with the gateway
+        # (embedded lockstep: after a cycle the plant is at the instant its feedback described), else on
+        # the gateway's estimate
+        true_pose = side is not None and opts.clock == "lockstep"
 
         def after_cycle(g: Gateway) -> None:
             cmd_ = g.last_command
@@ -248,12 +264,14 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             ):
                 poses = g.estimator.poses
                 slip = side.emulator.physics.max_abs_slip if side is not None else math.nan
+                x_est = g.estimator.state(g.now_s)
                 runlog.add(
                     g.mission_t_s - period,
-                    g.estimator.state(g.now_s),
+                    side.emulator.physics.state.copy() if true_pose else x_est,
                     cmd_,
                     track_actual_m=poses.track_m if poses is not None else math.nan,
                     slip=slip,
+                    measured=x_est if true_pose else None,
                 )
             while resumes and g.now_s >= resumes[0]:
                 resumes.pop(0)
@@ -312,6 +330,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             "trace": TRACE_NAME if opts.trace else None,
             "obstacle_events_file": events_log.path.name if events_log is not None else None,
             "obstacle_events_recorded": int(events_log.written) if events_log is not None else 0,
+            "plant": plant_report.plant or plant.summary(opts.seed),
+            "errors_measured_on": "plant" if true_pose else "estimate",
             "cycle_late_ms": {k: v for k, v in sched_stats.items() if k.startswith("late")},
             "cycle_busy_ms": {k: v for k, v in sched_stats.items() if k.startswith("busy")},
             "feedback_to_command_ms": {

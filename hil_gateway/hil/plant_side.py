@@ -140,6 +140,7 @@ class PlantReport:
     perception_published: int = 0
     emulator_stats: dict = field(default_factory=dict)
     speed_log: list[tuple[float, float]] = field(default_factory=list)  # (t_s, speed m/s) every 0.1 s
+    plant: dict = field(default_factory=dict)  # the plant profile and seed (metrics.json "plant")
 
 
 class PlantSide:
@@ -156,6 +157,8 @@ class PlantSide:
         perception: Any | None,
         faults: list[Fault] | None = None,
         direct: DirectBuses | None = None,
+        plant: Any | None = None,
+        seed: int | None = None,
     ) -> None:
         from hil_gateway.model.params import load_robot_params
         from plant_emulator.emulator import Emulator
@@ -169,8 +172,16 @@ class PlantSide:
         self._next_fault = 0
         self._last_speed_log = -1.0
         self.emulator = Emulator(
-            can_cfg, load_robot_params(), scenario, buses, emulator_config, on_period=self._on_period
+            can_cfg,
+            load_robot_params(),
+            scenario,
+            buses,
+            emulator_config,
+            on_period=self._on_period,
+            plant=plant,
+            seed=seed,
         )
+        self.report.plant = self.emulator.models.summary()
 
     def _on_period(self, emu: Any) -> None:
         t = emu.t_s
@@ -265,6 +276,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--faults", default=None, help="JSON list of faults")
     ap.add_argument("--report", type=Path, required=True)
     ap.add_argument("--ready-file", type=Path, default=None, help="touched once the plant listens")
+    ap.add_argument(
+        "--plant", default=None, help="plant profile name or file (default: DEFAULT_PLANT_PROFILE)"
+    )
+    ap.add_argument("--seed", type=int, default=0, help="seed of the plant's random models")
     a = ap.parse_args(argv)
 
     import zenoh
@@ -283,8 +298,18 @@ def main(argv: list[str] | None = None) -> int:
         perception = ZenohPerceptionStandIn(
             session, lambda pub: PerceptionStandIn(scenario, cfg, pub, offset)
         )
+    from plant_emulator.profile import load_plant_profile
+
     side = PlantSide(
-        can_cfg, scenario, direct, EmulatorConfig(clock=a.clock), perception, parse_faults(a.faults), direct
+        can_cfg,
+        scenario,
+        direct,
+        EmulatorConfig(clock=a.clock),
+        perception,
+        parse_faults(a.faults),
+        direct,
+        plant=load_plant_profile(a.plant),
+        seed=a.seed,
     )
     stop = {"flag": False}
 

@@ -6,9 +6,11 @@ RunLog holds per-cycle arrays (one row per control cycle, SI units):
 field                   shape     meaning
 ======================  ========  ==============================================================
 t                       (n,)      cycle time, s
-x                       (n, 10)   measured state at the cycle (X, Y, psi, vx, vy, r, w1..w4)
+x                       (n, 10)   state at the cycle (X, Y, psi, vx, vy, r, w1..w4): the plant's true
+                                  state where the run knows it, else the measured one
+x_meas                  (n, 10)   the state the controller was given (measured / estimated)
 x_ref                   (n, 3)    reference [X m, Y m, yaw rad]
-error                   (n, 3)    e = x - x* [X m, Y m, yaw rad] (yaw wrapped)
+error                   (n, 3)    e = x - x* [X m, Y m, yaw rad] (yaw wrapped), on ``x``
 u                       (n, 4)    motor torque commands, N m
 steering                (n, 4)    commanded steering angles delta_i, rad
 track_m                 (n,)      planned track width d, m
@@ -26,6 +28,7 @@ slip                    (n,)      plant's largest |lambda_i| so far (nan if unkn
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,14 +54,25 @@ class RunLog:
         cmd: ControlCommand,
         track_actual_m: float = float("nan"),
         slip: float = float("nan"),
+        measured: np.ndarray | None = None,
     ) -> None:
-        """Record one cycle."""
+        """Record one cycle. ``x``: the state the errors are measured on; ``measured``: the state the
+        controller was given when it differs from ``x`` (the plant's true state): the errors are then
+        x - x* (yaw wrapped), not the controller's own ``cmd.tracking_error``."""
+        x_ref = np.asarray(cmd.info.get("x_ref", np.full(3, np.nan)), float)
+        if measured is None:
+            error = np.asarray(cmd.tracking_error, float).copy()
+            x_meas = np.asarray(x, float).copy()
+        else:
+            error = np.asarray(x, float)[:3] - x_ref
+            error[2] = math.remainder(float(error[2]), 2.0 * math.pi)
+            x_meas = np.asarray(measured, float).copy()
         self.rows.append(
             (
                 t_s,
                 np.asarray(x, float).copy(),
-                np.asarray(cmd.info.get("x_ref", np.full(3, np.nan)), float),
-                np.asarray(cmd.tracking_error, float).copy(),
+                x_ref,
+                error,
                 np.asarray(cmd.motor_torque_nm, float).copy(),
                 np.asarray(cmd.steering_rad, float).copy(),
                 cmd.track_m,
@@ -70,6 +84,7 @@ class RunLog:
                 cmd.solver_ok,
                 int(cmd.info.get("n_eff", -1)),
                 slip,
+                x_meas,
             )
         )
 
@@ -77,7 +92,7 @@ class RunLog:
         """The log as a dict of numpy arrays (see the module docstring)."""
         names = (
             "t x x_ref error u steering track_m track_actual_m body_raise_m gamma behaviour solve_s "
-            "solver_ok n_eff slip"
+            "solver_ok n_eff slip x_meas"
         ).split()
         if not self.rows:
             return {n: np.zeros(0) for n in names}

@@ -1,27 +1,51 @@
-"""Closed-loop simulation without CAN: EventMpcController driving plant_emulator.physics.PlantPhysics.
+"""Closed-loop simulation without CAN: EventMpcController driving the plant emulator's physics.
 
-Each control period (dt_s = 20 ms): perception from the scenario's world (``visible_obstacles``), one
-controller step on the plant's state, torques to the drives, leg IK targets to the cylinders, then the
-plant integrates the period at 1 kHz. The same plant is used by the CAN demo.
+Each control period (dt_s = 20 ms): perception from the scenario's world (``visible_obstacles``, at the
+plant's true pose), one controller step, torques to the drives, leg IK targets to the cylinders, then the
+plant integrates the period at 1 kHz. The plant is ``plant_emulator``'s, with a plant profile
+(``plant_emulator.profile``) applied; what the controller is given depends on the profile's ``[sim] io``:
+
+- ``direct`` (``ideal``): the plant's true state; the torques act at once (the sim before profiles).
+- ``emulated`` (``bitnaza``): the emulator's own device models (``plant_emulator.devices.PlantDevices``:
+  drive torque loops, encoders, cylinders, the SPAN INS with its errors and latency), their outputs
+  through the CAN codec's resolution into the gateway's ``StateEstimator``
+  (``hil_gateway.hil.sensor_link``), as ``hil-gateway demo`` does over CAN. The mission (reference) time
+  starts at the first INS solution, aligned to the robot's arc length as the gateway does.
+
+The metrics are measured on the plant's true pose in both cases.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from hil_gateway.can.config import load_can_config
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
 from hil_gateway.control.legs import LegTargets
+from hil_gateway.estimation.estimator import StateEstimator
 from hil_gateway.hil.report import RunLog, compute_metrics
+from hil_gateway.hil.sensor_link import CanFeedback
 from hil_gateway.model.params import RobotParams
+from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import Scenario
+from plant_emulator.devices import PlantDevices, plant_models
+from plant_emulator.emulator import EmulatorConfig
+from plant_emulator.ins import InsConfig
+from plant_emulator.physics import PhysicsOptions, PlantPhysics
+from plant_emulator.profile import PlantProfile, load_plant_profile
 
 END_TOLERANCE_M = 0.5
 """The run is complete when the robot's centre is within this of the path's end, m."""
+
+STARTUP_MARGIN_S = 1.0
+"""Emulated I/O: plant time allowed beyond the duration for the first INS solution to arrive, s."""
 
 
 @dataclass
@@ -42,51 +66,157 @@ def run_closed_loop(
     controller: EventMpcController | None = None,
     plant_params: RobotParams | None = None,
     plant_surface: str | None = None,
+    plant: PlantProfile | str | None = None,
+    seed: int = 0,
 ) -> SimResult:
     """Simulate the scenario in closed loop; returns the log and the metrics (see report.compute_metrics).
 
-    ``plant_params`` / ``plant_surface`` give the plant other parameters or another road surface than
-    the controller's model (model-mismatch runs); by default the plant has the controller's.
+    ``plant``: the plant profile (object, shipped name or file; None: ``DEFAULT_PLANT_PROFILE``),
+    ``seed`` the run's seed for its random models. ``plant_params`` / ``plant_surface`` give the plant
+    other base parameters or another road surface than the controller's model (the profile's mismatch is
+    applied on top).
     """
-    from plant_emulator.physics import PlantPhysics
-
+    profile = plant if isinstance(plant, PlantProfile) else load_plant_profile(plant)
     cfg = config or ControllerConfig.preset(scenario.controller)
     ctl = controller or EventMpcController(cfg, params, scenario)
     plant_scenario = (
         scenario if plant_surface is None else dataclasses.replace(scenario, surface=plant_surface)
     )
-    plant = PlantPhysics(plant_params or params, plant_scenario)
-    legs = LegTargets(params)
+    base = plant_params or params
     log = RunLog(scenario=scenario.name, controller=cfg.name, solver=cfg.solver)
     dt = cfg.dt_s
-    n_cycles = int(round((duration_s if duration_s is not None else scenario.duration_s) / dt))
+    duration = duration_s if duration_s is not None else scenario.duration_s
+    legs = LegTargets(params)
     diverged = ""
     wall0 = time.perf_counter()
-    for k in range(n_cycles):
-        t = k * dt
-        x = plant.state.copy()
-        obstacles = scenario.visible_obstacles(x[0], x[1], x[2], t)
-        cmd = ctl.step(t, x, obstacles)
-        log.add(t, x, cmd, track_actual_m=plant.track_m, slip=plant.max_abs_slip)
-        plant.set_motor_torque(cmd.motor_torque_nm)
-        plant.set_cylinder_targets(legs.elongations(cmd))
-        try:
-            plant.advance(dt)
-        except RuntimeError as e:  # the plant diverged: stop the run and report it
-            diverged = str(e)
-            break
+    if profile.sim.io == "direct":
+        physics = PlantPhysics(
+            profile.plant_params(base),
+            plant_scenario,
+            options=PhysicsOptions(cylinder_time_constant_s=profile.cylinder.time_constant_s),
+        )
+        summary = profile.summary(seed, InsConfig())  # the controller sees the true state: no INS errors
+        n_cycles = int(round(duration / dt))
+        for k in range(n_cycles):
+            t = k * dt
+            x = physics.state.copy()
+            obstacles = scenario.visible_obstacles(x[0], x[1], x[2], t)
+            cmd = ctl.step(t, x, obstacles)
+            log.add(t, x, cmd, track_actual_m=physics.track_m, slip=physics.max_abs_slip)
+            physics.set_motor_torque(cmd.motor_torque_nm)
+            physics.set_cylinder_targets(legs.elongations(cmd))
+            try:
+                physics.advance(dt)
+            except RuntimeError as e:  # the plant diverged: stop the run and report it
+                diverged = str(e)
+                break
+        feedback_errors: dict = {}
+    else:
+        can_cfg = load_can_config()
+        origin = EnuOrigin(*scenario.origin)
+        models = plant_models(
+            base,
+            profile,
+            seed,
+            can_cfg,
+            origin,
+            torque_rate_limit_nm_per_s=EmulatorConfig().torque_rate_limit_nm_per_s,
+        )
+        summary = models.summary()
+        devices = PlantDevices(models, plant_scenario)
+        physics = devices.physics
+        estimator = StateEstimator(
+            lambda lat, lon, h: geodetic_to_enu(lat, lon, h, origin)[:2],
+            nominal_track_m=params.track_nominal_m,
+        )
+        estimator.set_initial_yaw(float(scenario.initial_state[2]))
+        link = CanFeedback(estimator, can_cfg, params)
+        delivered: list = []
+        mission_t: float | None = None
+        max_cycles = int(round((duration + STARTUP_MARGIN_S) / dt))
+        for _ in range(max_cycles):
+            if mission_t is not None and mission_t >= duration - 1e-9:
+                break
+            now = devices.t_s
+            for _t, name, sol in delivered:  # read in this cycle, as the gateway's collect()
+                if name == "inspvacmp":
+                    link.ins(sol, now)
+            link.wheels(devices.wheel_feedback(now))
+            link.cylinders(devices.cylinder_positions_m)
+            torque, targets = np.zeros(4), None
+            if estimator.has_ins:
+                x = estimator.state(now)
+                x_true = physics.state.copy()
+                if mission_t is None:
+                    mission_t = aligned_mission_time(ctl, scenario, x)
+                obstacles = scenario.visible_obstacles(x_true[0], x_true[1], x_true[2], mission_t)
+                cmd = ctl.step(mission_t, x, obstacles)
+                log.add(
+                    mission_t,
+                    x_true,
+                    cmd,
+                    track_actual_m=physics.track_m,
+                    slip=physics.max_abs_slip,
+                    measured=x,
+                )
+                torque, targets = cmd.motor_torque_nm, legs.elongations(cmd)
+                mission_t += dt
+            devices.command(torque, targets)
+            try:
+                delivered = devices.advance(dt)
+            except RuntimeError as e:
+                diverged = str(e)
+                break
+        feedback_errors = dict(link.errors)
     wall = time.perf_counter() - wall0
-    s_end, _ = scenario.path.project(plant.state[0], plant.state[1])
+    return _result(
+        log,
+        ctl,
+        physics,
+        scenario,
+        plant_scenario,
+        dt,
+        diverged,
+        wall,
+        summary,
+        feedback_errors,
+    )
+
+
+def aligned_mission_time(controller: Any, scenario: Scenario, x: np.ndarray) -> float:
+    """Mission time at which the reference reaches the robot's arc length (as the gateway's
+    ``align_mission_time``: the robot rolled before the first measurement), s."""
+    time_of_s = getattr(controller, "time_of_s", None)
+    if time_of_s is None:
+        return 0.0
+    s_m, _ = scenario.path.project(float(x[0]), float(x[1]))
+    t0 = float(time_of_s(max(0.0, float(s_m))))
+    return t0 if math.isfinite(t0) and t0 >= 0.0 else 0.0
+
+
+def _result(
+    log: RunLog,
+    ctl: EventMpcController,
+    physics: PlantPhysics,
+    scenario: Scenario,
+    plant_scenario: Scenario,
+    dt: float,
+    diverged: str,
+    wall: float,
+    plant_summary: dict,
+    feedback_errors: dict,
+) -> SimResult:
+    s_end, _ = scenario.path.project(physics.state[0], physics.state[1])
     completed = not diverged and s_end >= scenario.path.length_m - END_TOLERANCE_M
     metrics = compute_metrics(
         log,
         scenario,
         completed,
         dt,
-        collisions=int(plant.collisions),
-        contacts=[f"{c.obstacle_id}:{c.part}@{c.t_s:.2f}s" for c in plant.contacts],
-        max_abs_slip=float(plant.max_abs_slip),
-        leg_binds=int(plant.leg_binds),
+        collisions=int(physics.collisions),
+        contacts=[f"{c.obstacle_id}:{c.part}@{c.t_s:.2f}s" for c in physics.contacts],
+        max_abs_slip=float(physics.max_abs_slip),
+        leg_binds=int(physics.leg_binds),
         final_s_m=float(s_end),
         path_length_m=float(scenario.path.length_m),
         diverged=diverged,
@@ -103,7 +233,10 @@ def run_closed_loop(
         max_abs_torque_nm=float(np.max(np.abs(log.arrays()["u"]))) if log.rows else 0.0,
         plant_mismatch={
             "surface": plant_scenario.surface,
-            "mass_kg": float((plant_params or params).mass_kg),
+            "mass_kg": float(physics.params.mass_kg),
         },
+        plant=plant_summary,
+        errors_measured_on="plant",
+        feedback_errors=feedback_errors,
     )
     return SimResult(log=log, metrics=metrics, controller=ctl, wall_s=wall)

@@ -14,7 +14,7 @@ from hil_gateway.world.scenario import load_scenario, scenario_from_dict
 def test_test1_closed_loop_meets_the_paper():
     params = load_robot_params()
     sc = load_scenario("test1", wheel_radius_m=params.wheel_radius_m)
-    res = run_closed_loop(sc, params, ControllerConfig.preset("no1"))
+    res = run_closed_loop(sc, params, ControllerConfig.preset("no1"), plant="ideal")
     m = res.metrics
     assert m["completed"] and not m["diverged"]
     assert m["cycles"] == round(sc.duration_s / 0.02)
@@ -37,7 +37,7 @@ def test_uncrossable_obstacle_stops_the_robot_before_it():
         "obstacles": [{"id": "ped", "kind": "pedestrian", "s_m": 10.0, "width_m": 0.5, "height_m": 1.65}],
     }
     sc = scenario_from_dict(doc)
-    res = run_closed_loop(sc, params, ControllerConfig.preset("no2"))
+    res = run_closed_loop(sc, params, ControllerConfig.preset("no2"), plant="ideal")
     m = res.metrics
     assert m["decisions"] == {"ped": "stop"} and m["collisions"] == 0
     assert not m["completed"]  # it did not try to cross

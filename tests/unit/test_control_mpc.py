@@ -178,7 +178,7 @@ def test_malformed_obstacle_is_counted_and_ignored():
 def test_short_closed_loop_tracks_a_straight_line():
     sc = straight(30.0, 1.0, 4.0)
     sc.initial_offset = (0.0, 0.02, 0.0)  # start 2 cm left of the line
-    res = run_closed_loop(sc, PARAMS, ControllerConfig.preset("no1"), duration_s=4.0)
+    res = run_closed_loop(sc, PARAMS, ControllerConfig.preset("no1"), duration_s=4.0, plant="ideal")
     a = res.log.arrays()
     lateral = a["error"][:, 1]
     assert lateral[0] == pytest.approx(0.02, abs=1e-9)

@@ -61,7 +61,7 @@ def test_metrics_from_a_known_log(tmp_path):
 
 
 def test_sim_command_writes_metrics_and_plots(tmp_path, capsys):
-    rc = main(["sim", "--scenario", "test2", "--duration", "1.0", "--out", str(tmp_path)])
+    rc = main(["sim", "--scenario", "test2", "--duration", "1.0", "--plant", "ideal", "--out", str(tmp_path)])
     assert rc == 1  # a 1 s run does not reach the end of the path: not completed
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert REQUIRED <= set(m) and m["cycles"] == 50 and m["completed"] is False

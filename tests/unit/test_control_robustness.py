@@ -123,7 +123,7 @@ def test_start_off_the_reference_converges_without_wheel_spin(lateral_m):
     sc = dataclasses.replace(
         load_scenario("test1", wheel_radius_m=PARAMS.wheel_radius_m), initial_offset=(0.0, lateral_m, 0.0)
     )
-    res = run_closed_loop(sc, PARAMS, ControllerConfig.preset("no1"), duration_s=6.0)
+    res = run_closed_loop(sc, PARAMS, ControllerConfig.preset("no1"), duration_s=6.0, plant="ideal")
     a = res.log.arrays()
     assert res.metrics["max_abs_slip"] < 0.1  # 10 %: below the Burckhardt peak (about 17 % on dry asphalt)
     assert np.max(np.abs(a["x"][:, 3])) < 1.7  # no runaway (reference 1.5 m/s)

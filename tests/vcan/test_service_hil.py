@@ -26,11 +26,12 @@ TOL_YAW_DEG = 0.15  # measured: 0.006 deg; INSPVACMP azimuth resolution 0.01 deg
 
 
 def _demo(tmp_path, vcan0, scenario, **kw):
+    kw.setdefault("plant", "ideal")  # these tests compare with the model's own numbers
     return run_demo(DemoOptions(scenario=scenario, out=tmp_path, bus="socketcan", channel=vcan0, **kw))
 
 
 def test_test1_over_can_matches_the_pure_simulation(tmp_path, vcan0):
-    sim = run_closed_loop(load_scenario("test1"), load_robot_params()).metrics
+    sim = run_closed_loop(load_scenario("test1"), load_robot_params(), plant="ideal").metrics
     res = _demo(tmp_path, vcan0, "test1")
     m = res.metrics
     assert m["completed"] and sim["completed"]

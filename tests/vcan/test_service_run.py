@@ -20,7 +20,8 @@ BIN = Path(sys.executable).parent
 def test_run_starts_drives_runs_and_shuts_down_on_sigterm(tmp_path, vcan0):
     emu_summary, gw_summary = tmp_path / "emu.json", tmp_path / "gw.json"
     common = ["--bus", "socketcan", "--channel", vcan0, "--clock", "lockstep", "--scenario", "test1"]
-    emu = subprocess.Popen([str(BIN / "plant-emulator"), "run", *common, "--summary", str(emu_summary)])
+    emu_cmd = [str(BIN / "plant-emulator"), "run", *common, "--plant", "ideal", "--summary", str(emu_summary)]
+    emu = subprocess.Popen(emu_cmd)
     try:
         time.sleep(2.0)
         gw = subprocess.Popen(

@@ -1,0 +1,117 @@
+"""The gateway's feedback path without a bus, for ``hil-gateway sim`` (``[sim] io = "emulated"``).
+
+The plant's sensor outputs (``plant_emulator.devices.PlantDevices``: INS solutions, drive TPDO values,
+cylinder positions) are encoded to CAN frames and decoded again by the CAN codec, so they carry exactly
+the bus's resolution, and are then handed to the ``StateEstimator`` with the calls the gateway makes
+(``Gateway.apply_frame`` for ``ins_pva`` / ``drive_motion`` / ``cylinder_status``, ``update_leg_poses``).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from hil_gateway.can.codec import Codec
+from hil_gateway.can.config import CanConfig
+from hil_gateway.estimation.estimator import InsSample, StateEstimator
+from hil_gateway.model.params import RobotParams
+from hil_gateway.model.stewart import LegPose, leg_fk, leg_geometries
+
+# statusword of an enabled cylinder (CiA 402 OPERATION ENABLED + voltage enabled + remote); the sim does
+# not read it, the codec needs one
+_STATUS_ENABLED = 0x0237
+
+
+class CanFeedback:
+    """Feeds ``estimator`` as the gateway does, through the codec's encoding (see the module docstring).
+
+    Frames the codec cannot encode or decode are counted in ``errors`` (by reason) and skipped.
+    """
+
+    def __init__(self, estimator: StateEstimator, can_cfg: CanConfig, params: RobotParams) -> None:
+        self.estimator = estimator
+        self.cfg = can_cfg
+        self.codec = Codec(can_cfg)
+        self.geoms = leg_geometries(params)
+        self.leg_poses: list[LegPose | None] = [None] * 4
+        self.errors: Counter = Counter()
+        self._cyl_raw: np.ndarray | None = None
+        self.cyl_pos_m = np.full((4, 6), np.nan)
+
+    def ins(self, solution: Any, now_s: float) -> None:
+        """An INSPVACMP with ``solution`` (``plant_emulator.ins.InsSolution``) read at ``now_s``."""
+        try:
+            frames = self.codec.encode_ins_pva(**solution.inspvacmp_fields())
+        except ValueError:
+            self.errors["encode:ins_pva"] += 1
+            return
+        dec = None
+        for frame in frames:
+            dec = self.codec.decode(frame, self.cfg.ins.bus) or dec
+        if dec is None or dec.kind != "ins_pva":
+            self.errors["decode:ins_pva"] += 1
+            return
+        sig = dec.signals
+        self.estimator.on_ins(  # as Gateway.apply_frame
+            InsSample(
+                t_s=now_s,
+                lat_deg=float(sig["latitude_deg"]),
+                lon_deg=float(sig["longitude_deg"]),
+                height_m=float(sig["height_m"]),
+                vel_north_mps=float(sig["vel_north_mps"]),
+                vel_east_mps=float(sig["vel_east_mps"]),
+                azimuth_rad=float(sig["azimuth_rad"]),
+                azimuth_rate_radps=float(sig["azimuth_rate_radps"]),
+            )
+        )
+
+    def wheels(self, tpdos: list[Any]) -> None:
+        """The drives' TPDO2 values (``plant_emulator.drive.DriveTpdo``, W1..W4)."""
+        for i, tp in enumerate(tpdos):
+            try:
+                msg = self.codec.encode_drive_motion(
+                    self.codec.drive_node(i + 1), tp.wheel_speed_rad_s, tp.wheel_angle_rad
+                )
+            except ValueError:
+                self.errors["encode:drive_motion"] += 1
+                continue
+            dec = self.codec.decode(msg, self.cfg.drives.bus)
+            if dec is None or dec.kind != "drive_motion":
+                self.errors["decode:drive_motion"] += 1
+                continue
+            self.estimator.on_wheel_speed(dec.index[0] - 1, float(dec.signals["wheel_speed_radps"]))
+
+    def cylinders(self, positions_m: np.ndarray) -> None:
+        """The 24 cylinder positions (4, 6), m: through TPDO1 encoding, then the legs' forward kinematics
+        (as ``Gateway.update_leg_poses``); only when a position changed."""
+        pos = np.asarray(positions_m, float)
+        if self._cyl_raw is not None and np.array_equal(pos, self._cyl_raw):
+            return
+        self._cyl_raw = pos.copy()
+        for li in range(4):
+            for ci in range(6):
+                try:
+                    node = self.codec.cylinder_node(li + 1, ci + 1)
+                    msg = self.codec.encode_cylinder_status(node, _STATUS_ENABLED, float(pos[li, ci]))
+                except ValueError:
+                    self.errors["encode:cylinder_status"] += 1
+                    continue
+                dec = self.codec.decode(msg, self.cfg.cylinders.bus)
+                if dec is None or dec.kind != "cylinder_status":
+                    self.errors["decode:cylinder_status"] += 1
+                    continue
+                leg, cyl = dec.index
+                self.cyl_pos_m[leg - 1, cyl - 1] = float(dec.signals["position_m"])
+        for i, geom in enumerate(self.geoms):
+            if np.all(np.isfinite(self.cyl_pos_m[i])):
+                try:
+                    self.leg_poses[i] = leg_fk(self.cyl_pos_m[i], geom, guess=self.leg_poses[i])
+                except Exception:  # noqa: BLE001 - as the gateway: FK not converging must not stop the loop
+                    self.errors["leg_fk"] += 1
+        if all(p is not None for p in self.leg_poses):
+            ps = [p for p in self.leg_poses if p is not None]
+            self.estimator.on_leg_poses(
+                [p.lateral_m for p in ps], [p.height_m for p in ps], [p.yaw_rad for p in ps]
+            )
