@@ -70,6 +70,8 @@ class DemoOptions:
         max_wall_s: give up (and report not completed) after this wall time, s.
         controller: the gateway's controller configuration (its dt_s is set to the control period);
             None: the scenario's preset.
+        plant: plant profile name or file (None: ``DEFAULT_PLANT_PROFILE``).
+        seed: seed of the plant's random models.
     """
 
     scenario: str = "test4"
@@ -88,6 +90,8 @@ class DemoOptions:
     run_limit_s: float | None = None
     max_wall_s: float = 1800.0
     controller: ControllerConfig | None = None
+    plant: str | None = None
+    seed: int = 0
 
 
 def free_tcp_port() -> int:
@@ -125,7 +129,11 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     )
     from hil_gateway.perception.zenoh_link import load_config
     from plant_emulator.emulator import EmulatorConfig
+    from plant_emulator.profile import load_plant_profile
 
+    plant = load_plant_profile(opts.plant)  # a bad profile fails before anything starts
+    if opts.seed < 0:
+        raise ValueError(f"seed must be >= 0, got {opts.seed}")
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(opts.scenario)
@@ -197,7 +205,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 controller=controller,
             )
             perception = make_perception()
-            side = PlantSide(*side_args, perception, opts.faults, direct)
+            side = PlantSide(*side_args, perception, opts.faults, direct, plant=plant, seed=opts.seed)
             if opts.clock == "realtime":
                 emu_thread = threading.Thread(
                     target=side.emulator.run, kwargs={"should_stop": emu_stop.is_set}, daemon=True
@@ -235,6 +243,10 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 str(rep_path),
                 "--ready-file",
                 str(ready),
+                "--plant",
+                plant.source,
+                "--seed",
+                str(opts.seed),
             ]
             if opts.perception_range_m is not None:
                 cmd += ["--perception-range-m", str(opts.perception_range_m)]
@@ -264,6 +276,10 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             time.sleep(0.02)
         sched = make_scheduler(cfg, period)
         resumes = sorted(opts.resume_at_s)
+        # errors on the plant's true pose where the plant is in this process and in step with the gateway
+        # (embedded lockstep: after a cycle the plant is at the instant its feedback described), else on
+        # the gateway's estimate
+        true_pose = side is not None and opts.clock == "lockstep"
 
         def after_cycle(g: Gateway) -> None:
             cmd_ = g.last_command
@@ -275,12 +291,14 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             ):
                 poses = g.estimator.poses
                 slip = side.emulator.physics.max_abs_slip if side is not None else math.nan
+                x_est = g.estimator.state(g.now_s)
                 runlog.add(
                     g.mission_t_s - period,
-                    g.estimator.state(g.now_s),
+                    side.emulator.physics.state.copy() if true_pose else x_est,
                     cmd_,
                     track_actual_m=poses.track_m if poses is not None else math.nan,
                     slip=slip,
+                    measured=x_est if true_pose else None,
                 )
             while resumes and g.now_s >= resumes[0]:
                 resumes.pop(0)
@@ -339,6 +357,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             "trace": TRACE_NAME if opts.trace else None,
             "obstacle_events_file": events_log.path.name if events_log is not None else None,
             "obstacle_events_recorded": int(events_log.written) if events_log is not None else 0,
+            "plant": plant_report.plant or plant.summary(opts.seed),
+            "errors_measured_on": "plant" if true_pose else "estimate",
             "cycle_late_ms": {k: v for k, v in sched_stats.items() if k.startswith("late")},
             "cycle_busy_ms": {k: v for k, v in sched_stats.items() if k.startswith("busy")},
             "feedback_to_command_ms": {

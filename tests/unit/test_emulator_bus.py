@@ -15,8 +15,10 @@ from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient, model_prediction
 from plant_emulator.emulator import Emulator, EmulatorConfig, EmulatorConfigError
+from plant_emulator.profile import load_plant_profile
 
 PARAMS = load_robot_params()
+IDEAL = load_plant_profile("ideal")  # these tests compare the plant with the controller's model
 _channels = itertools.count()
 
 
@@ -34,7 +36,7 @@ def bench():
     sc = load_scenario("test4")
     emu_buses = CanBuses(cfg)
     cli_buses = CanBuses(cfg)
-    emu = Emulator(cfg, PARAMS, sc, emu_buses, EmulatorConfig(clock="lockstep", start="rest"))
+    emu = Emulator(cfg, PARAMS, sc, emu_buses, EmulatorConfig(clock="lockstep", start="rest"), plant=IDEAL)
     client = BenchClient(cfg, cli_buses, pump=lambda: emu.poll(0.0))
     yield emu, client
     emu_buses.shutdown()
@@ -131,7 +133,9 @@ def test_cylinder_moves_at_the_velocity_limit_and_stops_at_the_stroke(bench):
     emu, client = bench
     short = dataclasses.replace(PARAMS.leg, stroke_max_m=0.06)
     params = dataclasses.replace(PARAMS, leg=short)
-    emu2 = Emulator(emu.cfg, params, emu.scenario, emu.buses, EmulatorConfig(clock="lockstep", start="rest"))
+    emu2 = Emulator(
+        emu.cfg, params, emu.scenario, emu.buses, EmulatorConfig(clock="lockstep", start="rest"), plant=IDEAL
+    )
     client.pump = lambda: emu2.poll(0.0)
     client.nmt("start")
     tp = [f"LEG1_CYL{c}_TPDO1" for c in range(1, 7)]
@@ -216,7 +220,9 @@ def test_realtime_clock_follows_the_wall_clock(bench):
     import time
 
     emu, client = bench
-    rt = Emulator(emu.cfg, PARAMS, emu.scenario, emu.buses, EmulatorConfig(clock="realtime", start="rest"))
+    rt = Emulator(
+        emu.cfg, PARAMS, emu.scenario, emu.buses, EmulatorConfig(clock="realtime", start="rest"), plant=IDEAL
+    )
     client.pump = lambda: rt.poll(0.0)
     client.nmt("start")
     t0 = time.monotonic()
