@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from hil_gateway.can.buses import BusSet
 from hil_gateway.can.codec import Codec, Decoded
 from hil_gateway.can.config import CanConfig
 from hil_gateway.model.dynamics import make_plant_step, nominal_p
@@ -35,12 +36,12 @@ class BenchClient:
 
     Args:
         cfg: the same ``[can]`` configuration the emulator uses.
-        buses: send/recv by bus name (``CanBuses``).
+        buses: send/recv by bus name (a ``BusSet``, e.g. ``CanBuses``).
         pump: called while waiting for frames (in-process emulator: ``lambda: emu.poll(0.0)``).
     """
 
     cfg: CanConfig
-    buses: object
+    buses: BusSet
     pump: Callable[[], object] | None = None
     codec: Codec = field(init=False)
     received: list[Decoded] = field(default_factory=list)
@@ -51,7 +52,7 @@ class BenchClient:
     # ---- sending --------------------------------------------------------------------------------
     def send(self, bus: str, msgs: can.Message | list[can.Message]) -> None:
         """Send frames on bus ``bus``."""
-        self.buses.send(bus, msgs)  # type: ignore[attr-defined]
+        self.buses.send(bus, msgs)
 
     def nmt(self, command: str | int, node: int = 0) -> None:
         """NMT command on every wire that carries actuators."""
@@ -101,11 +102,11 @@ class BenchClient:
         deadline = time.monotonic() + timeout_s
         quiet_since = time.monotonic()
         while True:
-            item = self.buses.recv(0.0)  # type: ignore[attr-defined]
+            item = self.buses.recv(0.0)
             if item is None:
                 if self.pump is not None:
                     self.pump()
-                item = self.buses.recv(0.001 if self.pump is not None else 0.005)  # type: ignore[attr-defined]
+                item = self.buses.recv(0.001 if self.pump is not None else 0.005)
             if item is not None:
                 d = self.codec.decode(item[1], item[0])
                 quiet_since = time.monotonic()

@@ -19,8 +19,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from hil_gateway.can.buses import CanBuses
-from hil_gateway.can.config import BusConfig, CanConfig, ConfigError, load_can_config
+from hil_gateway.can.buses import CanBuses, with_interface
+from hil_gateway.can.config import CanConfig, ConfigError, load_can_config
 from hil_gateway.model.params import RobotParams, RobotParamsError, load_robot_params
 from hil_gateway.world.scenario import Scenario, ScenarioError, load_scenario
 from plant_emulator.clock import CLOCK_MODES
@@ -33,32 +33,6 @@ from plant_emulator.emulator import (
 )
 
 log = logging.getLogger("plant_emulator")
-
-
-def override_buses(
-    cfg: CanConfig, interface: str | None, channel: str | None, leg_channel: str | None
-) -> CanConfig:
-    """Apply --bus / --channel / --leg-channel: the drive bus gets ``channel``, the leg bus ``leg_channel``
-    (default: the same wire as the drive bus)."""
-    if interface is None and channel is None and leg_channel is None:
-        return cfg
-    buses = dict(cfg.buses)
-    drive_name, leg_name = cfg.drives.bus, cfg.cylinders.bus
-    for name in buses:
-        b = buses[name]
-        new_channel = b.channel
-        if name == leg_name and name != drive_name:
-            new_channel = leg_channel or channel or b.channel
-        elif channel is not None:
-            new_channel = channel
-        buses[name] = BusConfig(
-            interface=interface or b.interface,
-            channel=new_channel,
-            bitrate=b.bitrate,
-            fd=b.fd,
-            kwargs=b.kwargs,
-        )
-    return dataclasses.replace(cfg, buses=buses)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,7 +65,9 @@ def run(args: argparse.Namespace) -> int:
         stream=sys.stderr,
     )
     try:
-        can_cfg = override_buses(load_can_config(args.config), args.bus, args.channel, args.leg_channel)
+        can_cfg = with_interface(
+            load_can_config(args.config), args.bus, args.channel, leg_channel=args.leg_channel, prefix=None
+        )
         emu_cfg = load_emulator_config(args.config)
         changes = {}
         if args.clock is not None:

@@ -27,11 +27,12 @@ from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import can
 import numpy as np
 
+from hil_gateway.can.buses import BusSet
 from hil_gateway.can.codec import Codec, Decoded
 from hil_gateway.can.config import CanConfig
 from hil_gateway.model.params import RobotParams
@@ -190,14 +191,6 @@ def check_consistency(can_cfg: CanConfig, params: RobotParams) -> None:
         )
 
 
-class BusPort(Protocol):
-    """What the emulator needs from the buses (``hil_gateway.can.buses.CanBuses`` provides it)."""
-
-    def send(self, name: str, msgs: can.Message | list[can.Message]) -> int: ...
-
-    def recv(self, timeout_s: float | None = 0.0) -> tuple[str, can.Message] | None: ...
-
-
 Wire = tuple[str, str]
 
 
@@ -208,7 +201,7 @@ class Emulator:
         can_cfg: the ``[can]`` configuration (node ids, buses, scaling, control period, INS rates).
         params: robot parameters.
         scenario: the world (surface, start, path, grades, obstacles, origin).
-        buses: send/recv by bus name (``CanBuses``); the emulator does not close it.
+        buses: send/recv by bus name (a ``BusSet``, e.g. ``CanBuses``); the emulator does not close it.
         config: the ``[emulator]`` options.
         codec: the CAN codec (default: ``Codec(can_cfg)``).
         on_period: optional callback ``f(emulator)`` after every control period of plant time (e.g. the
@@ -220,7 +213,7 @@ class Emulator:
         can_cfg: CanConfig,
         params: RobotParams,
         scenario: Any,
-        buses: BusPort,
+        buses: BusSet,
         config: EmulatorConfig | None = None,
         codec: Codec | None = None,
         on_period: Callable[[Emulator], None] | None = None,

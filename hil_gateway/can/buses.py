@@ -1,4 +1,4 @@
-"""Open the configured CAN buses (python-can, any interface) and send/receive on them by bus name.
+"""The buses by name: the one bus protocol (``BusSet``), python-can buses (``CanBuses``), retargeting.
 
 Bus names that share interface + channel are one wire: it is opened once and frames received on it are
 reported under the first of those names (the codec decodes frames of every alias on it).
@@ -6,17 +6,77 @@ reported under the first of those names (the codec decodes frames of every alias
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import queue
 import time
 from collections import Counter
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, Protocol
 
 import can
 
 from hil_gateway.can.config import BusConfig, CanConfig
 
 RECV_ERROR_PAUSE_S = 0.01  # after a failed receive, wait this long before the next try, s
+POLL_PAUSE_S = 0.0002  # several wires read in the caller's thread: pause between rounds of polls, s
+
+
+class BusSet(Protocol):
+    """Send and receive CAN frames by bus name: what the gateway, the plant emulator, the bench client
+    and replay-check need from the buses.
+
+    Implemented by ``CanBuses`` (python-can, any interface), ``hil_gateway.hil.plant_side.DirectBuses``
+    (the demo's plant side: recorded, with scripted drops) and ``hil_gateway.traces.replay_check
+    .ReplayBuses`` (a recorded cycle's feedback).
+    """
+
+    def send(self, bus_name: str, msgs: can.Message | Iterable[can.Message]) -> int:
+        """Send one frame or several in order on bus ``bus_name``; returns how many went out."""
+        ...
+
+    def recv(self, timeout_s: float | None = 0.0) -> tuple[str, can.Message] | None:
+        """The next received frame as (bus name, frame), or None after ``timeout_s`` (None: wait)."""
+        ...
+
+
+def with_interface(
+    cfg: CanConfig,
+    interface: str | None = None,
+    channel: str | None = None,
+    *,
+    leg_channel: str | None = None,
+    prefix: str | None = "hil",
+) -> CanConfig:
+    """A copy of ``cfg`` with its buses moved (the ``--bus`` / ``--channel`` options of the commands).
+
+    Args:
+        interface: every bus on this python-can interface (None: each keeps its own).
+        channel: every bus on this channel: both device groups on one wire (their COB-IDs are distinct by
+            the config's own check). None: each bus keeps its channel, except on ``virtual`` with a
+            ``prefix``: one in-process channel per configured bus, ``<prefix>-<bus name>``, so parallel
+            runs with different prefixes never see each other.
+        leg_channel: the cylinder (leg) bus on this channel instead, when it is a bus of its own.
+        prefix: see ``channel`` (None: virtual buses keep their channels too).
+
+    A bus moved to another interface loses its extra ``can.Bus`` arguments (``kwargs``, the old
+    interface's options); one that stays on its interface keeps them.
+    """
+    buses: dict[str, BusConfig] = {}
+    leg, drive = cfg.cylinders.bus, cfg.drives.bus
+    for name, bus in cfg.buses.items():
+        new_interface = interface or bus.interface
+        if name == leg and leg != drive and leg_channel is not None:
+            ch = leg_channel
+        elif channel is not None:
+            ch = channel
+        elif new_interface == "virtual" and prefix is not None:
+            ch = f"{prefix}-{name}"
+        else:
+            ch = bus.channel
+        kwargs = bus.kwargs if new_interface == bus.interface else {}
+        buses[name] = dataclasses.replace(bus, interface=new_interface, channel=ch, kwargs=kwargs)
+    return dataclasses.replace(cfg, buses=buses)
 
 
 def open_bus(bus_cfg: BusConfig, **overrides: Any) -> can.BusABC:
@@ -32,9 +92,21 @@ def open_bus(bus_cfg: BusConfig, **overrides: Any) -> can.BusABC:
 
 
 class CanBuses:
-    """The configured buses, opened at construction; use as a context manager (``shutdown`` closes)."""
+    """The configured buses (a ``BusSet``), opened at construction; use as a context manager (``shutdown``
+    closes).
 
-    def __init__(self, cfg: CanConfig, names: Iterable[str] | None = None, **overrides: Any) -> None:
+    Args:
+        cfg: the ``[can]`` configuration.
+        names: the bus names to open (default: the buses the configuration uses).
+        threads: with several wires, receive on one python-can Notifier thread per wire (default);
+            False: ``recv`` polls every wire in the caller's thread (deterministic, for an in-process
+            plant pumped by the gateway). One wire is always read in the caller's thread.
+        overrides: extra ``can.Bus`` arguments for every bus.
+    """
+
+    def __init__(
+        self, cfg: CanConfig, names: Iterable[str] | None = None, *, threads: bool = True, **overrides: Any
+    ) -> None:
         self.cfg = cfg
         self.errors: Counter = Counter()
         wanted = list(names) if names is not None else cfg.used_buses()
@@ -46,6 +118,7 @@ class CanBuses:
         self._queue: queue.Queue[tuple[str, can.Message]] = queue.Queue()
         self._notifiers: list[can.Notifier] = []
         self._direct: tuple[str, can.BusABC] | None = None
+        self._polled: list[tuple[str, can.BusABC]] = []
         try:
             for n in wanted:
                 key = cfg.buses[n].physical_key
@@ -59,6 +132,8 @@ class CanBuses:
             if len(self._by_key) == 1:
                 ((key, bus),) = self._by_key.items()
                 self._direct = (self._name_of_key[key], bus)
+            elif not threads:
+                self._polled = [(self._name_of_key[key], bus) for key, bus in self._by_key.items()]
             else:
                 for key, bus in self._by_key.items():
                     name = self._name_of_key[key]
@@ -93,10 +168,14 @@ class CanBuses:
         """One name per opened wire."""
         return list(self._name_of_key.values())
 
-    def send(self, name: str, msgs: can.Message | Iterable[can.Message]) -> int:
+    def wire_name(self, name: str) -> str:
+        """The name frames received on bus ``name``'s wire are reported under."""
+        return self._name_of_key[self.cfg.buses[name].physical_key]
+
+    def send(self, bus_name: str, msgs: can.Message | Iterable[can.Message]) -> int:
         """Send one frame or a list in order; returns how many went out. Bus errors are counted
         (``errors["send_failed:<name>"]``; receive errors: ``errors["recv_failed:<name>"]``)."""
-        bus = self.bus(name)
+        bus = self.bus(bus_name)
         items = [msgs] if isinstance(msgs, can.Message) else list(msgs)
         sent = 0
         for m in items:
@@ -104,7 +183,7 @@ class CanBuses:
                 bus.send(m)
                 sent += 1
             except can.CanError:
-                self.errors[f"send_failed:{name}"] += 1
+                self.errors[f"send_failed:{bus_name}"] += 1
         return sent
 
     def recv(self, timeout_s: float | None = 0.0) -> tuple[str, can.Message] | None:
@@ -118,6 +197,8 @@ class CanBuses:
                 time.sleep(RECV_ERROR_PAUSE_S)
                 return None
             return None if msg is None else (name, msg)
+        if self._polled:
+            return self._poll(timeout_s)
         try:
             if timeout_s is None:
                 return self._queue.get()
@@ -127,12 +208,29 @@ class CanBuses:
         except queue.Empty:
             return None
 
+    def _poll(self, timeout_s: float | None) -> tuple[str, can.Message] | None:
+        """Several wires without threads: poll each in turn until a frame arrives or ``timeout_s``."""
+        end = math.inf if timeout_s is None else time.perf_counter() + timeout_s
+        while True:
+            for name, bus in self._polled:
+                try:
+                    msg = bus.recv(timeout=0.0)
+                except can.CanError:
+                    self.errors[f"recv_failed:{name}"] += 1
+                    continue
+                if msg is not None:
+                    return name, msg
+            if time.perf_counter() >= end:
+                return None
+            time.sleep(POLL_PAUSE_S)
+
     def shutdown(self) -> None:
         """Stop the receive threads and close every bus."""
         for n in self._notifiers:
             n.stop()
         self._notifiers.clear()
         self._direct = None
+        self._polled = []
         for bus in self._by_key.values():
             bus.shutdown()
         self._by_key.clear()

@@ -93,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
     from hil_gateway.traces.decode import ChannelMap
     from hil_gateway.traces.obstacle_log import ReplayPerception, read_obstacle_events
     from hil_gateway.traces.replay_check import (
+        RecordTally,
         ReplayBuses,
         ReplayResult,
         Tolerances,
@@ -122,6 +123,8 @@ def run(args: argparse.Namespace) -> int:
         perception = ReplayPerception(read_obstacle_events(events_path)) if events_path else None
         buses = ReplayBuses()
         gw, codec, desc = build_gateway(service_cfg, can_cfg, scenario, overrides, buses, clock, perception)
+        tally = RecordTally()
+        gw.add_hook(tally)
     except (TraceError, ConfigError, ServiceConfigError, ScenarioError, ValueError, OSError) as exc:
         print(f"replay-check: {exc}", file=sys.stderr)
         return 2
@@ -183,8 +186,8 @@ def run(args: argparse.Namespace) -> int:
     if perception is not None:
         print(
             f"obstacle events: {events_path} ({perception.fed} fed in the replayed cycles, "
-            f"{gw.obstacles.accepted} accepted by the replayed gateway, "
-            f"rejected {dict(gw.obstacles.rejected)})"
+            f"{tally.obstacles_accepted} accepted by the replayed gateway, "
+            f"rejected {dict(tally.obstacle_rejects)})"
         )
     else:
         print("obstacle events: none replayed")
@@ -202,8 +205,8 @@ def run(args: argparse.Namespace) -> int:
             "obstacle_events": {
                 "file": str(events_path) if events_path else None,
                 "fed": perception.fed if perception is not None else 0,
-                "accepted": int(gw.obstacles.accepted),
-                "rejected": dict(gw.obstacles.rejected),
+                "accepted": tally.obstacles_accepted,
+                "rejected": dict(tally.obstacle_rejects),
             },
             "signals": {
                 n: {

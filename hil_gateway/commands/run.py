@@ -51,10 +51,10 @@ def run(args: argparse.Namespace) -> int:
 
     # one BLAS thread: the MPC's small matrices gain nothing from threads, which only add jitter
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # effective only if numpy is not loaded yet
+    from hil_gateway.can.buses import with_interface
     from hil_gateway.can.config import ConfigError, load_can_config
     from hil_gateway.perception.zenoh_link import ZenohConfigError
     from hil_gateway.rt import RtError, apply_rt, freeze_gc
-    from hil_gateway.service.buses import with_interface
     from hil_gateway.service.config import ServiceConfigError, load_service_config
     from hil_gateway.service.runner import SignalHandlers, make_scheduler, open_service, run_loop
     from hil_gateway.world.scenario import ScenarioError, load_scenario

@@ -3,7 +3,7 @@
 Embedded default (no options): python-can ``virtual`` buses in one process, zenoh peers on 127.0.0.1
 (a free port), lockstep clock: the gateway sends SYNC, the in-process emulator (``DirectBuses``, pumped
 synchronously) advances one period and answers; obstacle events travel over zenoh for real.
-``bus="socketcan"``: the plant side runs as a separate process (``python -m hil_gateway.hil.plant_side``)
+``bus="socketcan"``: the plant side runs as a separate process (``python -m hil_gateway.commands.plant_side``)
 on the given channel. ``clock="realtime"``: wall-clock periods (embedded: the emulator runs in a thread).
 
 Output: DIR/metrics.json (the sim's keys plus deadline_misses, frame_errors, collisions, safe_stops, ...),
@@ -31,14 +31,16 @@ from typing import Any
 
 import numpy as np
 
+from hil_gateway.can.buses import with_interface
 from hil_gateway.can.config import load_can_config
 from hil_gateway.hil.plant_side import DirectBuses, Fault, PlantReport, PlantSide
 from hil_gateway.hil.report import RunLog, compute_metrics, write_metrics, write_plots
 from hil_gateway.hil.sim import END_TOLERANCE_M
-from hil_gateway.service.buses import with_interface
 from hil_gateway.service.config import ServiceConfig, load_service_config
 from hil_gateway.service.gateway import Gateway
+from hil_gateway.service.record import CycleRecord
 from hil_gateway.service.runner import make_scheduler, open_service, run_loop
+from hil_gateway.service.scheduler import CycleTick
 from hil_gateway.service.supervisor import Mode
 from hil_gateway.world.scenario import load_scenario
 
@@ -98,11 +100,53 @@ def _recorder(path: Path):
 
 
 @dataclass
+class CycleLog:
+    """Every cycle of the run, one list entry per cycle (SI units): a gateway hook fed the CycleRecords.
+
+    ``feedback_to_command_s`` has an entry only for the cycles that read feedback.
+    """
+
+    t_s: list[float] = field(default_factory=list)
+    mission_t_s: list[float] = field(default_factory=list)
+    mode: list[str] = field(default_factory=list)
+    x: list[np.ndarray] = field(default_factory=list)
+    u_nm: list[np.ndarray] = field(default_factory=list)
+    gamma: list[int] = field(default_factory=list)
+    behaviour: list[str] = field(default_factory=list)
+    solve_s: list[float] = field(default_factory=list)
+    solver_ok: list[bool] = field(default_factory=list)
+    tracking_error: list[np.ndarray] = field(default_factory=list)
+    track_m: list[float] = field(default_factory=list)
+    body_raise_m: list[float] = field(default_factory=list)
+    feedback_to_command_s: list[float] = field(default_factory=list)
+
+    def __call__(self, rec: CycleRecord) -> None:
+        self.t_s.append(rec.t_s)
+        self.mission_t_s.append(rec.mission_t_s)
+        self.mode.append(rec.mode.value)
+        self.x.append(rec.x)
+        self.u_nm.append(rec.torque_nm)
+        self.gamma.append(rec.gamma)
+        self.behaviour.append(rec.behaviour)
+        self.solve_s.append(rec.solve_s)
+        self.solver_ok.append(rec.solver_ok)
+        self.tracking_error.append(rec.tracking_error)
+        self.track_m.append(rec.track_m)
+        self.body_raise_m.append(rec.body_raise_m)
+        if rec.feedback_to_command_s is not None:
+            self.feedback_to_command_s.append(rec.feedback_to_command_s)
+
+
+@dataclass
 class DemoResult:
+    """The metrics, the plant's report, the gateway (for its counters), the controller's run log (the
+    running cycles) and the log of every cycle."""
+
     metrics: dict
     plant: PlantReport
     gateway: Gateway
     log: RunLog
+    cycle_log: CycleLog
 
 
 def _service_config(opts: DemoOptions) -> ServiceConfig:
@@ -168,7 +212,6 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 return zp
 
             emu_cfg = EmulatorConfig(clock=opts.clock, status_period_s=0.0)
-            side_args = (can_cfg, scenario, direct, emu_cfg)
             if opts.clock == "lockstep":
 
                 def pump() -> None:
@@ -178,7 +221,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 stack, cfg, can_cfg, scenario, zenoh_listen=[endpoint], zenoh_connect=[], pump=pump
             )
             perception = make_perception()
-            side = PlantSide(*side_args, perception, opts.faults, direct)
+            side = PlantSide(can_cfg, scenario, direct, emu_cfg, perception, opts.faults)
             if opts.clock == "realtime":
                 emu_thread = threading.Thread(
                     target=side.emulator.run, kwargs={"should_stop": emu_stop.is_set}, daemon=True
@@ -191,7 +234,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             cmd = [
                 sys.executable,
                 "-m",
-                "hil_gateway.hil.plant_side",
+                "hil_gateway.commands.plant_side",
                 "--scenario",
                 opts.scenario,
                 "--bus",
@@ -225,48 +268,40 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         if opts.trace:  # the accepted obstacle events, for hil-gateway replay-check (docs/traces.md)
             from hil_gateway.traces.obstacle_log import EVENTS_NAME, ObstacleEventLog
 
-            events_log = ObstacleEventLog(out / EVENTS_NAME, gw)
+            events_log = ObstacleEventLog(out / EVENTS_NAME)
             stack.callback(events_log.close)
-            gw.obstacles.on_accept = events_log.on_accept
+            gw.add_hook(events_log)
+        cycle_log = CycleLog()
+        gw.add_hook(cycle_log)
         # let zenoh connect and the perception token propagate before the first cycle
         t_end = time.monotonic() + 5.0
         while time.monotonic() < t_end:
-            gw.poll_zenoh(_tick0())
+            gw.poll_zenoh(CycleTick(0, 0.0, 0.0))
             if gw.obstacles.perception_alive:
                 break
             time.sleep(0.02)
         sched = make_scheduler(cfg, period)
         resumes = sorted(opts.resume_at_s)
 
-        def after_cycle(g: Gateway) -> None:
-            cmd_ = g.last_command
-            if (
-                g.log.mode
-                and g.log.mode[-1] == Mode.RUNNING.value
-                and cmd_ is not None
-                and g.estimator.has_ins
-            ):
-                poses = g.estimator.poses
+        def on_record(rec: CycleRecord) -> None:
+            """The controller's run log (running cycles with a controller step) and the scripted resumes."""
+            if rec.mode is Mode.RUNNING and rec.command is not None and rec.controller_t_s is not None:
                 slip = side.emulator.physics.max_abs_slip if side is not None else math.nan
-                runlog.add(
-                    g.mission_t_s - period,
-                    g.estimator.state(g.now_s),
-                    cmd_,
-                    track_actual_m=poses.track_m if poses is not None else math.nan,
-                    slip=slip,
-                )
-            while resumes and g.now_s >= resumes[0]:
+                runlog.add(rec.controller_t_s, rec.x, rec.command, track_actual_m=rec.track_m, slip=slip)
+            while resumes and rec.t_s >= resumes[0]:
                 resumes.pop(0)
-                g.apply_command("resume")
+                gw.apply_command("resume")
 
+        gw.add_hook(on_record)
         run_limit = opts.run_limit_s if opts.run_limit_s is not None else duration + 20.0
 
         def done(g: Gateway) -> bool:
-            if time.monotonic() - wall0 > opts.max_wall_s or g.now_s >= run_limit:
+            t_s = g.last_record.t_s if g.last_record is not None else 0.0
+            if time.monotonic() - wall0 > opts.max_wall_s or t_s >= run_limit:
                 return True
             return g.mission_t_s >= duration - 1e-9
 
-        res = run_loop(gw, sched, done=done, after_cycle=after_cycle)
+        res = run_loop(gw, sched, done=done)
         if side is not None:
             emu_stop.set()
             if emu_thread is not None:
@@ -288,7 +323,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         s_end = float(scenario.path.project(final[0], final[1])[0]) if len(final) >= 2 else math.nan
         completed = bool(s_end >= scenario.path.length_m - END_TOLERANCE_M)
         sched_stats = sched.stats.summary()
-        lat = np.asarray(gw.log.feedback_to_command_s) * 1e3
+        lat = np.asarray(cycle_log.feedback_to_command_s) * 1e3
         extra = {
             "deadline_misses": int(sched.deadline_misses),
             "skipped_periods": int(sched.skipped_periods),
@@ -325,13 +360,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         (out / "plant.json").write_text(json.dumps(asdict(plant_report)))
         if opts.plots and runlog.rows:
             write_plots(runlog, out, title=f"{scenario.name} over CAN ({opts.bus}, {opts.clock})")
-    return DemoResult(metrics, plant_report, gw, runlog)
-
-
-def _tick0():
-    from hil_gateway.service.scheduler import CycleTick
-
-    return CycleTick(0, 0.0, 0.0)
+    return DemoResult(metrics, plant_report, gw, runlog, cycle_log)
 
 
 class _Tap:

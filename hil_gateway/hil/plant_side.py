@@ -1,7 +1,7 @@
 """The demo's plant side: the plant emulator, the perception stand-in and scripted faults (for fault tests).
 
 Used in one process (embedded demo: ``DirectBuses`` on python-can ``virtual``, pumped by the gateway) and
-as a separate process (``python -m hil_gateway.hil.plant_side``, for ``--bus socketcan``).
+as a separate process (``python -m hil_gateway.commands.plant_side``, for ``--bus socketcan``).
 
 A fault script is a list of ``Fault(t_s, kind, arg)`` applied at plant time ``t_s``:
 
@@ -20,20 +20,20 @@ kind                   effect
 
 from __future__ import annotations
 
-import argparse
 import json
-import signal
-import sys
 import time
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from typing import Any
 
 import can
 import numpy as np
 
+from hil_gateway.can.buses import CanBuses
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import CanConfig
+from hil_gateway.model.params import load_robot_params
+from plant_emulator.emulator import Emulator, EmulatorConfig
 
 FAULT_KINDS = (
     "ins_stop",
@@ -59,27 +59,19 @@ class Fault:
             raise ValueError(f"unknown fault kind {self.kind!r}; known: {FAULT_KINDS}")
 
 
-class DirectBuses:
-    """The emulator's BusPort on python-can buses without Notifier threads (deterministic in-process pump).
+class DirectBuses(CanBuses):
+    """The plant side's ``BusSet``: every configured bus, read without Notifier threads (deterministic
+    in-process pump), every frame recorded, scripted drops at the transmitter.
 
     Every frame it receives or sends is also given to ``recorder`` (the demo's CAN trace), and every frame
-    it sends passes ``drop`` first (scripted faults drop frames at the transmitter).
+    it sends passes the drops first (``drop_ids``: 11-bit ids; ``drop_extended``: every 29-bit frame).
     """
 
     def __init__(self, cfg: CanConfig, recorder: can.Listener | None = None) -> None:
-        self.cfg = cfg
+        super().__init__(cfg, names=list(cfg.buses), threads=False)
         self.recorder = recorder
         self.drop_ids: set[int] = set()
         self.drop_extended = False
-        self._buses: dict[tuple[str, str], can.BusABC] = {}
-        self._name: dict[tuple[str, str], str] = {}
-        self._alias: dict[str, tuple[str, str]] = {}
-        for name, b in cfg.buses.items():
-            key = b.physical_key
-            self._alias[name] = key
-            if key not in self._buses:
-                self._buses[key] = can.Bus(interface=b.interface, channel=b.channel, **b.kwargs)
-                self._name[key] = name
         self.dropped = 0
 
     def _record(self, msg: can.Message, bus: str) -> None:
@@ -87,43 +79,26 @@ class DirectBuses:
             msg.channel = bus
             self.recorder.on_message_received(msg)
 
-    def send(self, name: str, msgs: can.Message | list[can.Message]) -> int:
-        bus = self._buses[self._alias[name]]
+    def send(self, bus_name: str, msgs: can.Message | Iterable[can.Message]) -> int:
+        wire = self.wire_name(bus_name)
         n = 0
-        for m in msgs if isinstance(msgs, list) else [msgs]:
+        for m in [msgs] if isinstance(msgs, can.Message) else list(msgs):
             if (m.is_extended_id and self.drop_extended) or (
                 not m.is_extended_id and m.arbitration_id in self.drop_ids
             ):
                 self.dropped += 1
                 continue
             m.timestamp = time.time()
-            bus.send(m)
-            self._record(m, self._name[self._alias[name]])
-            n += 1
+            if super().send(bus_name, m):
+                self._record(m, wire)
+                n += 1
         return n
 
     def recv(self, timeout_s: float | None = 0.0) -> tuple[str, can.Message] | None:
-        if len(self._buses) == 1:  # one wire: block in the bus itself (releases the GIL while waiting)
-            ((key, bus),) = self._buses.items()
-            msg = bus.recv(timeout=timeout_s or 0.0)
-            if msg is None:
-                return None
-            self._record(msg, self._name[key])
-            return self._name[key], msg
-        end = time.perf_counter() + (timeout_s or 0.0)
-        while True:
-            for key, bus in self._buses.items():
-                msg = bus.recv(timeout=0.0)
-                if msg is not None:
-                    self._record(msg, self._name[key])
-                    return self._name[key], msg
-            if time.perf_counter() >= end:
-                return None
-            time.sleep(0.0002)
-
-    def shutdown(self) -> None:
-        for b in self._buses.values():
-            b.shutdown()
+        item = super().recv(timeout_s)
+        if item is not None:
+            self._record(item[1], item[0])
+        return item
 
 
 @dataclass
@@ -151,18 +126,16 @@ class PlantSide:
         self,
         can_cfg: CanConfig,
         scenario: Any,
-        buses: Any,
-        emulator_config: Any,
+        buses: DirectBuses,
+        emulator_config: EmulatorConfig,
         perception: Any | None,
         faults: list[Fault] | None = None,
-        direct: DirectBuses | None = None,
     ) -> None:
-        from hil_gateway.model.params import load_robot_params
-        from plant_emulator.emulator import Emulator
-
+        """``buses``: the emulator's buses, also where the scripted drops act; ``perception``: the
+        perception stand-in stepped every control period (None: no perception)."""
         self.can_cfg = can_cfg
         self.codec = Codec(can_cfg)
-        self.direct = direct
+        self.buses = buses
         self.perception = perception
         self.faults = sorted(faults or [], key=lambda f: f.t_s)
         self.report = PlantReport()
@@ -192,10 +165,10 @@ class PlantSide:
         self.report.faults_applied.append((emu.t_s, f.kind, f.arg))
         if f.kind != "restore":
             self.report.stopped_after_fault_s.append(None)
-        d = self.direct
-        if f.kind == "ins_stop" and d is not None:
+        d = self.buses
+        if f.kind == "ins_stop":
             d.drop_extended = True
-        elif f.kind == "drive_silent" and d is not None:
+        elif f.kind == "drive_silent":
             node = self.codec.drive_node(f.arg)
             d.drop_ids |= {0x180 + node, 0x280 + node}
         elif f.kind == "drive_fault":
@@ -213,9 +186,8 @@ class PlantSide:
         elif f.kind == "perception_gone" and self.perception is not None:
             self.perception.go_silent()
         elif f.kind == "restore":
-            if d is not None:
-                d.drop_extended = False
-                d.drop_ids.clear()
+            d.drop_extended = False
+            d.drop_ids.clear()
             if self.perception is not None:
                 self.perception.core.garbage = False
 
@@ -237,77 +209,3 @@ def parse_faults(text: str | None) -> list[Fault]:
     if not text:
         return []
     return [Fault(float(f["t_s"]), str(f["kind"]), int(f.get("arg", 0))) for f in json.loads(text)]
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Separate-process plant side for ``hil-gateway demo --bus socketcan``; ends on SIGTERM/SIGINT."""
-    from hil_gateway.can.config import load_can_config
-    from hil_gateway.hil.perception_standin import (
-        PerceptionStandIn,
-        PerceptionStandInConfig,
-        ZenohPerceptionStandIn,
-    )
-    from hil_gateway.perception.zenoh_link import load_config
-    from hil_gateway.service.buses import with_interface
-    from hil_gateway.world.scenario import load_scenario
-    from plant_emulator.emulator import EmulatorConfig
-
-    ap = argparse.ArgumentParser(prog="python -m hil_gateway.hil.plant_side")
-    ap.add_argument("--scenario", required=True)
-    ap.add_argument("--bus", default="socketcan")
-    ap.add_argument("--channel", default="vcan0")
-    ap.add_argument("--clock", default="lockstep")
-    ap.add_argument(
-        "--zenoh-connect", default=None, help="tcp/127.0.0.1:PORT of the gateway (no zenoh if absent)"
-    )
-    ap.add_argument("--perception-latency-s", type=float, default=0.1)
-    ap.add_argument("--perception-range-m", type=float, default=None)
-    ap.add_argument("--faults", default=None, help="JSON list of faults")
-    ap.add_argument("--report", type=Path, required=True)
-    ap.add_argument("--ready-file", type=Path, default=None, help="touched once the plant listens")
-    a = ap.parse_args(argv)
-
-    import zenoh
-
-    can_cfg = with_interface(load_can_config(), a.bus, a.channel)
-    scenario = load_scenario(a.scenario)
-    direct = DirectBuses(can_cfg)
-    session = None
-    perception = None
-    if a.zenoh_connect:
-        session = zenoh.open(load_config(listen=[], connect=[a.zenoh_connect]))
-        cfg = PerceptionStandInConfig(
-            latency_s=a.perception_latency_s, detection_range_m=a.perception_range_m
-        )
-        offset = time.time() if a.clock == "realtime" else 0.0
-        perception = ZenohPerceptionStandIn(
-            session, lambda pub: PerceptionStandIn(scenario, cfg, pub, offset)
-        )
-    side = PlantSide(
-        can_cfg, scenario, direct, EmulatorConfig(clock=a.clock), perception, parse_faults(a.faults), direct
-    )
-    stop = {"flag": False}
-
-    def on_signal(signum: int, frame: Any) -> None:
-        stop["flag"] = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    side.emulator.start()
-    if a.ready_file:
-        a.ready_file.write_text("ready\n")
-    try:
-        side.emulator.run(should_stop=lambda: stop["flag"])
-    finally:
-        rep = side.finish()
-        a.report.write_text(json.dumps(asdict(rep)))
-        if perception is not None:
-            perception.close()
-        if session is not None:
-            session.close()
-        direct.shutdown()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -47,17 +47,17 @@ def run_loop(
     scheduler: RealtimeScheduler | LockstepScheduler,
     done: Callable[[Gateway], bool] | None = None,
     max_cycles: int | None = None,
-    after_cycle: Callable[[Gateway], None] | None = None,
 ) -> LoopResult:
-    """Run cycles until shutdown completes (after ``done`` or a signal set ``shutdown_requested``)."""
-    gw.scheduler = scheduler  # type: ignore[attr-defined]  # for deadline misses in the status
+    """Run cycles until shutdown completes (after ``done`` or a signal set ``shutdown_requested``).
+
+    Each cycle runs on the scheduler's tick (its clock, lateness and deadline-miss count); whatever
+    watches the cycles is a gateway hook (``Gateway.add_hook``); ``done(gw)`` is asked after each cycle.
+    """
     n = 0
     while True:
         tick = scheduler.wait_next()
         mode = gw.cycle(tick)
         n += 1
-        if after_cycle is not None:
-            after_cycle(gw)
         if mode is Mode.SHUTDOWN and gw.shutdown_done:
             return LoopResult(n, "shutdown")
         if not gw.shutdown_requested and done is not None and done(gw):

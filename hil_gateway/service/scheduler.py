@@ -23,11 +23,13 @@ class CycleTick:
         index: cycle number k (skipped periods included).
         t_s: the cycle's clock value, s: deadline (realtime, monotonic time since start) or k * period.
         late_s: how late the cycle started after its deadline, s (0 in lockstep).
+        deadline_misses: deadline misses the scheduler has counted so far, this cycle included.
     """
 
     index: int
     t_s: float
     late_s: float
+    deadline_misses: int = 0
 
 
 @dataclass
@@ -102,7 +104,7 @@ class RealtimeScheduler:
             self.deadline_misses += 1
         self.stats.late_s.append(late)
         self._cycle_start = now
-        return CycleTick(self._k, deadline - self._t0, late)
+        return CycleTick(self._k, deadline - self._t0, late, self.deadline_misses)
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """The obstacle events a gateway accepted, recorded next to its CAN trace, and their replay (docs/traces.md).
 
 Obstacle events reach the gateway over zenoh, so a CAN trace does not have them. The demo writes every
-event its ``ObstacleTable`` accepted into ``obstacle_events.jsonl`` (one JSON object per line)::
+event the gateway accepted (``CycleRecord.accepted_obstacles``) into ``obstacle_events.jsonl`` (one JSON
+object per line)::
 
     {"cycle": 321, "t_s": 6.86, "mission_t_s": 6.46, "clock_s": 6.86,
      "event": {"schema_version": 1, "id": "box1", "stamp_s": 6.76, "s_m": 12.0, ...}}
@@ -21,7 +22,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TextIO
 
 from hil_gateway.perception.obstacles import Inbox
 from hil_gateway.perception.schema import (
@@ -30,7 +31,7 @@ from hil_gateway.perception.schema import (
     encode_obstacle_event,
     parse_obstacle_event,
 )
-from hil_gateway.world.obstacles import ObstacleEvent
+from hil_gateway.service.record import AcceptedObstacle, CycleRecord
 
 EVENTS_NAME = "obstacle_events.jsonl"
 
@@ -51,38 +52,38 @@ class RecordedEvent:
 
 
 class ObstacleEventLog:
-    """Writes the events a live gateway accepts (set ``gateway.obstacles.on_accept = log.on_accept``).
+    """Writes the events a live gateway accepts: a gateway hook (``gateway.add_hook(log)``) that writes
+    each ``CycleRecord``'s accepted obstacle events with the record's cycle, clock and mission time.
 
     Args:
         path: the JSON-lines file to write (truncated).
-        gateway: the Gateway whose table calls ``on_accept``; its cycle counter, clock and mission time
-            are read at the call (during ``poll_zenoh``, i.e. before the cycle's controller step).
     """
 
-    def __init__(self, path: Path, gateway: Any) -> None:
+    def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        self._gw = gateway
         self._file: TextIO | None = open(self.path, "w", encoding="utf-8")  # noqa: SIM115 - closed in close()
         self.written = 0
         self.errors: Counter = Counter()
 
-    def on_accept(self, event: ObstacleEvent, now_s: float) -> None:
-        """Record one accepted event; a write error is counted, never raised into the control loop."""
-        gw = self._gw
-        # poll_zenoh runs inside cycle() after the cycle counter was advanced; before the first cycle
-        # (the demo's start-up polls) the counter is 0 and the event is first used in cycle 0
-        record = {
-            "cycle": max(0, int(gw.cycles) - 1),
-            "t_s": float(gw.now_s),
-            "mission_t_s": float(gw.mission_t_s),
-            "clock_s": float(now_s),
-            "event": json.loads(encode_obstacle_event(event)),
+    def __call__(self, record: CycleRecord) -> None:
+        """Record the cycle's accepted events; a write error is counted, never raised into the loop."""
+        for accepted in record.accepted_obstacles:
+            self.write(record, accepted)
+
+    def write(self, record: CycleRecord, accepted: AcceptedObstacle) -> None:
+        """Write one accepted event of ``record`` (the cycle whose controller step saw it first)."""
+        line = {
+            "cycle": int(record.cycle),
+            "t_s": float(record.t_s),
+            "mission_t_s": float(record.mission_t_s),
+            "clock_s": float(accepted.clock_s),
+            "event": json.loads(encode_obstacle_event(accepted.event)),
         }
         if self._file is None:
             self.errors["closed"] += 1
             return
         try:
-            self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
+            self._file.write(json.dumps(line, separators=(",", ":")) + "\n")
             self._file.flush()
             self.written += 1
         except (OSError, ValueError):

@@ -26,11 +26,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
+
+from hil_gateway.service.record import CycleRecord
+from hil_gateway.service.scheduler import CycleTick
 
 GATEWAY_KINDS = ("drive_command", "cylinder_command", "gateway_status", "sync", "nmt")
 PLANT_KINDS = (
@@ -114,7 +118,7 @@ def split_cycles(
 
 
 class ReplayBuses:
-    """The gateway's BusIO on a recorded cycle: ``recv`` gives its feedback, ``send`` keeps what is sent."""
+    """The gateway's BusSet on a recorded cycle: ``recv`` gives its feedback, ``send`` keeps what is sent."""
 
     def __init__(self) -> None:
         self._queue: list[tuple[str, can.Message]] = []
@@ -128,10 +132,24 @@ class ReplayBuses:
     def recv(self, timeout_s: float | None = 0.0) -> tuple[str, can.Message] | None:
         return self._queue.pop(0) if self._queue else None
 
-    def send(self, bus_name: str, msgs: can.Message | list[can.Message]) -> int:
-        items = msgs if isinstance(msgs, list) else [msgs]
+    def send(self, bus_name: str, msgs: can.Message | Iterable[can.Message]) -> int:
+        items = [msgs] if isinstance(msgs, can.Message) else list(msgs)
         self.sent.extend((bus_name, m) for m in items)
         return len(items)
+
+
+@dataclass
+class RecordTally:
+    """Counts over the replayed gateway's cycle records (a gateway hook: ``gateway.add_hook(tally)``)."""
+
+    cycles: int = 0
+    obstacles_accepted: int = 0
+    obstacle_rejects: Counter = field(default_factory=Counter)
+
+    def __call__(self, record: CycleRecord) -> None:
+        self.cycles += 1
+        self.obstacles_accepted += len(record.accepted_obstacles)
+        self.obstacle_rejects.update(record.obstacle_rejects)
 
 
 @dataclass
@@ -234,8 +252,6 @@ def replay(
     ``perception``: the ``ReplayPerception`` the gateway was built with (its recorded obstacle events are
     queued at their cycle), or None.
     """
-    from hil_gateway.service.scheduler import CycleTick
-
     diffs: dict[str, SignalDiff] = {}
     t0 = cycles[0].t_s if cycles else 0.0
     for k, cyc in enumerate(cycles):

@@ -2,15 +2,16 @@
 
 import json
 
+from hil_gateway.can.buses import with_interface
 from hil_gateway.can.config import load_can_config
-from plant_emulator.cli import main, override_buses
+from plant_emulator.cli import main
 
 
 def test_bus_override_puts_both_groups_where_asked():
-    cfg = override_buses(load_can_config(), "socketcan", "vcan0", "vcan1")
+    cfg = with_interface(load_can_config(), "socketcan", "vcan0", leg_channel="vcan1", prefix=None)
     assert (cfg.buses["drive"].interface, cfg.buses["drive"].channel) == ("socketcan", "vcan0")
     assert (cfg.buses["leg"].interface, cfg.buses["leg"].channel) == ("socketcan", "vcan1")
-    one = override_buses(load_can_config(), "virtual", "x", None)
+    one = with_interface(load_can_config(), "virtual", "x", prefix=None)
     assert one.buses["leg"].channel == "x"  # the leg bus shares the drive wire
     assert one.sync_buses() == ["drive"]
 

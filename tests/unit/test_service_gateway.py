@@ -14,17 +14,20 @@ import can
 import numpy as np
 import pytest
 
-from hil_gateway.can.buses import CanBuses
+from hil_gateway.can.buses import CanBuses, with_interface
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import load_can_config
 from hil_gateway.control.types import ControlCommand
 from hil_gateway.model.params import load_robot_params
-from hil_gateway.service.buses import with_interface
+from hil_gateway.perception.obstacles import Inbox
+from hil_gateway.perception.schema import encode_obstacle_event
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.gateway import Gateway
-from hil_gateway.service.scheduler import LockstepScheduler
+from hil_gateway.service.record import AcceptedObstacle
+from hil_gateway.service.scheduler import CycleTick, LockstepScheduler
 from hil_gateway.service.supervisor import Mode
 from hil_gateway.world.geodesy import EnuOrigin, enu_to_geodetic
+from hil_gateway.world.obstacles import ObstacleEvent
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine
 
@@ -127,8 +130,18 @@ class FakeController:
         )
 
 
-@pytest.fixture
-def rig():
+class FakeZenoh:
+    """The gateway's zenoh endpoints without zenoh: inboxes the test fills, the published statuses kept."""
+
+    def __init__(self):
+        self.obstacles, self.liveliness, self.commands = Inbox(), Inbox(), Inbox()
+        self.statuses = []
+
+    def publish_status(self, status):
+        self.statuses.append(status)
+
+
+def _rig(**gateway_kw):
     cfg = with_interface(load_can_config(), "virtual", prefix=f"gwtest{next(_ids)}")
     codec = Codec(cfg)
     plant_codec = Codec(cfg)
@@ -138,11 +151,16 @@ def rig():
     buses = CanBuses(cfg)
     ctrl = FakeController()
     scfg = ServiceConfig(clock="lockstep", lockstep_wait_s=0.5)
-    gw = Gateway(scfg, cfg, codec, buses, ctrl, scenario, params, pump=plant.pump)
+    gw = Gateway(scfg, cfg, codec, buses, ctrl, scenario, params, pump=plant.pump, **gateway_kw)
     sched = LockstepScheduler(cfg.control_period_s)
-    yield gw, plant, ctrl, sched
-    buses.shutdown()
-    plant.close()
+    return (gw, plant, ctrl, sched), lambda: (buses.shutdown(), plant.close())
+
+
+@pytest.fixture
+def rig():
+    parts, close = _rig()
+    yield parts
+    close()
 
 
 def _run(gw, sched, n):
@@ -251,3 +269,55 @@ def test_perception_lost_while_a_behaviour_needs_it(rig):
     ctrl.behaviour = "widen"
     modes = _run(gw, sched, 3)
     assert modes[-1] is Mode.SAFE_STOP and gw.supervisor.stop_reasons == ["perception_lost"]
+
+
+def test_each_cycle_hands_one_filled_record_to_every_hook():
+    records, seen = [], []
+    zenoh = FakeZenoh()
+    (gw, plant, ctrl, sched), close = _rig(zenoh_link=zenoh, hooks=[records.append])
+    gw.add_hook(seen.append)
+    try:
+        modes = _run(gw, sched, 15)
+        period = gw.period_s
+        box = ObstacleEvent("box1", 15 * period, 12.0, 0.0, 1.6, 0.4, 0.6, "box")
+        zenoh.obstacles.put(encode_obstacle_event(box))
+        zenoh.obstacles.put(b"{not json")
+        modes += _run(gw, sched, 2)
+        modes.append(gw.cycle(CycleTick(17, 17 * period, 0.013, deadline_misses=2)))
+    finally:
+        close()
+    assert len(records) == len(modes) == 18 and seen == records  # one record per cycle, to each hook
+    assert [r.cycle for r in records] == list(range(18)) and [r.mode for r in records] == modes
+    assert [r.t_s for r in records] == pytest.approx([k * period for k in range(18)])
+    first = modes.index(Mode.RUNNING)
+    starting, running = records[:first], records[first:]
+    assert all(m is Mode.RUNNING for m in modes[first:])
+    for r in starting:  # no controller step yet: the defaults, zero torque
+        assert r.command is None and r.controller_t_s is None and r.behaviour == "hold" and r.gamma == 0
+        assert math.isnan(r.solve_s) and r.solver_ok and np.all(np.isnan(r.tracking_error))
+        assert not np.any(r.torque_nm) and r.mission_t_s == 0.0
+    # the controller's steps, in order, are the running records' commands at their mission times
+    assert [r.controller_t_s for r in running] == [t for t, _, _ in ctrl.calls]
+    assert [r.controller_t_s for r in running] == pytest.approx([k * period for k in range(len(running))])
+    for r, (_, x, _) in zip(running, ctrl.calls, strict=True):
+        assert r.command is not None and r.behaviour == "track" and r.gamma == 0
+        assert r.solve_s == 1e-3 and r.solver_ok and np.all(r.tracking_error == 0.0)
+        np.testing.assert_array_equal(r.torque_nm, np.full(4, 2.0))
+        np.testing.assert_allclose(r.x, x)  # the estimate the controller stepped on
+        np.testing.assert_allclose(r.x[:3], plant.pose, atol=1e-3)
+        assert r.frames == 4 * 2 + 24 + 5  # what the plant answers a SYNC: TPDOs, INSPVACMP (5 frames)
+        assert r.feedback_to_command_s is not None and r.feedback_to_command_s >= 0.0
+    assert [r.mission_t_s for r in running[1:]] == [r.controller_t_s for r in running[1:]]
+    # the planned track (leg_ik), held by the cylinders, comes back through leg_fk
+    assert running[-1].track_m == pytest.approx(1.4, abs=1e-3)
+    assert running[-1].body_raise_m == pytest.approx(0.0, abs=1e-3)
+    # the obstacle event put in before cycle 15 is in cycle 15's record only, the garbage as a reject
+    assert records[15].accepted_obstacles == (AcceptedObstacle(box, 15 * period),)
+    assert records[15].obstacle_rejects == ("not_json",)
+    assert all(not r.accepted_obstacles and not r.obstacle_rejects for k, r in enumerate(records) if k != 15)
+    assert ctrl.calls[-3][2] == [box]  # cycle 15's controller step saw it
+    # the scheduler's tick carries lateness and deadline misses into the record and the status
+    assert records[-1].late_s == 0.013 and records[-1].deadline_misses == 2
+    assert records[0].deadline_misses == 0 and gw.status()["deadline_misses"] == 2
+    assert zenoh.statuses and zenoh.statuses[-1]["cycle"] <= 18
+    assert gw.last_record is records[-1] and gw.mode is Mode.RUNNING

@@ -37,7 +37,7 @@ def test_demo_trace_decodes_to_the_commands_the_run_logged(demo_run, tmp_path):
     torques = [float(r["value"]) for r in rows if r["kind"] == "drive_command" and r["signal"] == "torque_nm"]
     devices = [r["device"] for r in rows if r["kind"] == "drive_command" and r["signal"] == "torque_nm"]
     gammas = [int(r["value"]) for r in rows if r["kind"] == "gateway_status" and r["signal"] == "gamma"]
-    log = res.gateway.log
+    log = res.cycle_log
     n = len(log.u_nm)
     assert n > 40 and len(torques) == 4 * n and len(gammas) == n
     assert devices[:4] == ["drive1", "drive2", "drive3", "drive4"]
@@ -129,10 +129,12 @@ def test_demo_records_every_accepted_obstacle_event(obstacle_run):
     assert all(abs(e.t_s - e.cycle * gw.period_s) < 1e-9 for e in events)
     # the controller reacted while running: it widened (Gamma 1) in the recorded window
     widen = [
-        k for k, (g, m) in enumerate(zip(gw.log.gamma, gw.log.mode, strict=True)) if g == 1 and m == "running"
+        k
+        for k, (g, m) in enumerate(zip(res.cycle_log.gamma, res.cycle_log.mode, strict=True))
+        if g == 1 and m == "running"
     ]
     assert len(widen) >= 10 and widen[0] > cycles[0]
-    assert "widen" in {gw.log.behaviour[k] for k in widen}
+    assert "widen" in {res.cycle_log.behaviour[k] for k in widen}
 
 
 def _signals(path):
@@ -153,7 +155,7 @@ def test_replay_check_with_recorded_obstacle_events_passes(obstacle_run, tmp_pat
     assert all(v["max_abs"] == 0.0 for k, v in sig.items() if k.endswith(("torque_nm", "position_m")))
     # the compared (running) cycles contain the widening, and Gamma matched in each: the replay widened too
     gammas_running = [
-        g for g, m in zip(res.gateway.log.gamma, res.gateway.log.mode, strict=True) if m == "running"
+        g for g, m in zip(res.cycle_log.gamma, res.cycle_log.mode, strict=True) if m == "running"
     ]
     assert sum(1 for g in gammas_running if g == 1) >= 10
 
@@ -207,19 +209,28 @@ def test_replay_check_rejects_a_bad_events_file(obstacle_run, tmp_path, capsys):
 
 def test_obstacle_event_log_round_trip(tmp_path):
     """Accepted events only are written (with the cycle they enter the controller), read back, replayed."""
-    from types import SimpleNamespace
-
     from hil_gateway.perception.obstacles import ObstacleTable
     from hil_gateway.perception.schema import encode_obstacle_event, parse_obstacle_event
+    from hil_gateway.service.record import AcceptedObstacle, CycleRecord
+    from hil_gateway.service.supervisor import Mode
     from hil_gateway.traces.obstacle_log import ObstacleEventLog, ReplayPerception, read_obstacle_events
     from hil_gateway.world.obstacles import ObstacleEvent
 
-    gw = SimpleNamespace(cycles=5, now_s=0.08, mission_t_s=0.04)  # inside cycle index 4
-    log = ObstacleEventLog(tmp_path / "ev.jsonl", gw)
-    table = ObstacleTable(on_accept=log.on_accept)
+    log = ObstacleEventLog(tmp_path / "ev.jsonl")
+    accepted: list[AcceptedObstacle] = []
+    table = ObstacleTable(on_accept=lambda ev, clock_s: accepted.append(AcceptedObstacle(ev, clock_s)))
+
+    def record():  # the record of cycle index 4 (as the gateway makes it), with what was accepted
+        rec = CycleRecord(
+            cycle=4, t_s=0.08, mode=Mode.RUNNING, mission_t_s=0.04, accepted_obstacles=tuple(accepted)
+        )
+        accepted.clear()
+        return rec
+
     good = ObstacleEvent("box1", 0.05, 12.0, 0.25, 1.6, 0.4, 0.6, "box")
     stale = ObstacleEvent("box2", -5.0, 20.0, 0.0, 1.0, 0.4, 0.6, "box")
     table.ingest([encode_obstacle_event(good), b"{not json", encode_obstacle_event(stale)], 0.08)
+    log(record())
     assert table.accepted == 1 and log.written == 1
     events = read_obstacle_events(tmp_path / "ev.jsonl")
     assert [(e.cycle, e.t_s, e.mission_t_s, e.clock_s) for e in events] == [(4, 0.08, 0.04, 0.08)]
@@ -230,5 +241,6 @@ def test_obstacle_event_log_round_trip(tmp_path):
     rp.load(4)
     assert rp.obstacles.drain() == [events[0].payload] and rp.fed == 1
     log.close()
-    table.ingest([encode_obstacle_event(good)], 0.08)  # a closed log counts, never raises
+    table.ingest([encode_obstacle_event(good)], 0.08)
+    log(record())  # a closed log counts, never raises
     assert log.errors["closed"] == 1 and table.accepted == 2

@@ -15,14 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hil_gateway.can.buses import CanBuses
+from hil_gateway.can.buses import CanBuses, with_interface
 from hil_gateway.can.config import load_can_config
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient, model_prediction
 from plant_emulator.cia402 import CONTROLWORD_ENABLE_OPERATION, CONTROLWORD_SHUTDOWN
-from plant_emulator.cli import override_buses
 from plant_emulator.ins import DEFAULT_GPS_EPOCH_S, SECONDS_PER_WEEK
 
 pytestmark = pytest.mark.vcan
@@ -39,7 +38,7 @@ class Running:
     """An emulator subprocess plus a bench client on its buses."""
 
     def __init__(self, vcan0: str, vcan1: str, tmp: Path, *extra: str) -> None:
-        self.cfg = override_buses(load_can_config(), "socketcan", vcan0, vcan1)
+        self.cfg = with_interface(load_can_config(), "socketcan", vcan0, leg_channel=vcan1, prefix=None)
         self.buses = CanBuses(self.cfg)  # open before the emulator starts: catch its boot-up messages
         self.client = BenchClient(self.cfg, self.buses)
         self.summary = tmp / "summary.json"

@@ -211,7 +211,7 @@ def test_a_separate_zenoh_client_publishes_an_obstacle_and_the_service_reacts(tm
     import sys
     import threading
 
-    from hil_gateway.service import demo as demo_mod
+    from hil_gateway.hil import demo as demo_mod
 
     port = demo_mod.free_tcp_port()
     real_free = demo_mod.free_tcp_port

@@ -1,0 +1,200 @@
+"""Frames -> state: decoding dispatch, stream ages, cylinder positions, leg forward kinematics, EMCY.
+
+Steps 2-3 of the gateway cycle (docs/service.md): each decoded frame goes to the CiA 402 master
+(statuswords, heartbeats) or the state estimator (INSPVACMP, wheel speeds), cylinder positions are kept
+and turned into leg poses by ``leg_fk`` (-> track width, body raise, steering), and every feedback
+stream's last arrival is kept for the supervisor's staleness rules.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any
+
+import can
+import numpy as np
+
+from hil_gateway.can.buses import BusSet
+from hil_gateway.estimation.estimator import InsSample, StateEstimator
+from hil_gateway.model.stewart import LegGeometry, LegPose, leg_fk
+from hil_gateway.service.cia402_master import Cia402Master
+from hil_gateway.service.record import CycleState
+from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
+
+QUIET_S = 0.05  # lockstep start-up: the plant has answered when the bus is quiet this long, s
+
+
+def stream_names(n_legs: int = 4, n_cyl: int = 6) -> list[str]:
+    """The feedback streams: drive<i>.status / .motion (TPDO1, TPDO2), leg<l>.cyl<c>, ins."""
+    names = [f"drive{i}.{k}" for i in range(1, 5) for k in ("status", "motion")]
+    names += [f"leg{leg}.cyl{c}" for leg in range(1, n_legs + 1) for c in range(1, n_cyl + 1)]
+    return [*names, "ins"]
+
+
+def make_estimator(scenario: Any, track_nominal_m: float) -> StateEstimator:
+    """The state estimator in the scenario's local frame (ENU around its origin), yaw from its start."""
+    origin = EnuOrigin(*scenario.origin)
+    est = StateEstimator(
+        lambda lat, lon, h: geodetic_to_enu(lat, lon, h, origin)[:2], nominal_track_m=track_nominal_m
+    )
+    est.set_initial_yaw(float(scenario.initial_state[2]))
+    return est
+
+
+class Feedback:
+    """What the gateway knows from the plant's frames.
+
+    Args:
+        codec: hil_gateway.can.codec.Codec (a bad frame decodes to None and is counted there).
+        master: the CiA 402 master (statuswords, heartbeats).
+        estimator: the state estimator (INS, wheel speeds, leg poses).
+        geoms: the four legs' geometries (``leg_geometries``).
+        timeouts: ``[service.timeouts]`` (ins_s, drive_s, cylinder_s), s.
+        ins_every_cycle: the INS answers at the control rate (it is then awaited in lockstep).
+
+    Attributes:
+        stream_timeout_s: stream -> allowed age, s.
+        last_rx_s: stream -> cycle clock of its last frame, s.
+        rx_this_cycle: streams that answered since ``start_cycle``.
+        expected: streams awaited after each SYNC (those that answered the previous one).
+        cyl_pos_m: (4, 6) cylinder positions, m (nan until reported).
+        leg_poses: the legs' poses from ``leg_fk`` (None until all six positions are known).
+        emcy: (cycle clock s, device, error code) of every EMCY frame.
+        errors: leg_fk failures (``errors["leg_fk"]``).
+    """
+
+    def __init__(
+        self,
+        codec: Any,
+        master: Cia402Master,
+        estimator: StateEstimator,
+        geoms: list[LegGeometry],
+        timeouts: Any,
+        ins_every_cycle: bool,
+    ) -> None:
+        self.codec = codec
+        self.master = master
+        self.estimator = estimator
+        self.geoms = geoms
+        self.streams = stream_names()
+        t = timeouts
+        self.stream_timeout_s = {
+            s: (t.ins_s if s == "ins" else t.drive_s if s.startswith("drive") else t.cylinder_s)
+            for s in self.streams
+        }
+        self.ins_every_cycle = ins_every_cycle
+        self.last_rx_s: dict[str, float] = {}
+        self.rx_this_cycle: set[str] = set()
+        self.expected: set[str] = set()
+        self.cyl_pos_m = np.full((4, 6), np.nan)
+        self.leg_poses: list[LegPose | None] = [None] * 4
+        self.emcy: list[tuple[float, str, int]] = []
+        self.errors: Counter = Counter()
+
+    # ---- per cycle --------------------------------------------------------------------------------
+    def collect(self, buses: BusSet, state: CycleState, now_s: float, lockstep: bool, wait_s: float) -> None:
+        """Read frames until every expected stream answered this SYNC or ``wait_s`` passed.
+
+        Expected: the streams that answered the previous SYNC (INS only in lockstep at the control rate).
+        Lockstep start-up (nothing expected yet): read until the bus has been quiet for QUIET_S.
+        """
+        self.rx_this_cycle = set()
+        end = time.perf_counter() + wait_s
+        while True:
+            remaining = end - time.perf_counter()
+            need = self.expected - self.rx_this_cycle
+            if need and remaining > 0:
+                timeout = remaining
+            elif lockstep and not self.expected and remaining > 0:
+                timeout = min(remaining, QUIET_S)
+            else:
+                timeout = 0.0
+            item = buses.recv(timeout_s=timeout)
+            if item is None:
+                if need and time.perf_counter() < end:
+                    continue
+                break
+            state.frames += 1
+            if self.apply(*item, now_s):
+                state.last_feedback_wall_s = time.perf_counter()
+        self.expected = {s for s in self.rx_this_cycle if s != "ins" or (self.ins_every_cycle and lockstep)}
+
+    # ---- frames -----------------------------------------------------------------------------------
+    def apply(self, bus_name: str, msg: can.Message, now_s: float) -> bool:
+        """Decode one frame and feed it to the master / estimator; True if it was feedback we use."""
+        dec = self.codec.decode(msg, bus_name)
+        if dec is None:
+            return False
+        kind, dev, sig = dec.kind, dec.device, dec.signals
+        stream: str | None = None
+        if kind == "drive_status":
+            self.master.on_statusword(dev, int(sig["statusword"]))
+            stream = f"{dev}.status"
+        elif kind == "drive_motion":
+            self.estimator.on_wheel_speed(dec.index[0] - 1, float(sig["wheel_speed_radps"]))
+            stream = f"{dev}.motion"
+        elif kind == "cylinder_status":
+            self.master.on_statusword(dev, int(sig["statusword"]))
+            leg, cyl = dec.index
+            self.cyl_pos_m[leg - 1, cyl - 1] = float(sig["position_m"])
+            stream = dev
+        elif kind == "ins_pva":
+            self.estimator.on_ins(
+                InsSample(
+                    t_s=now_s,
+                    lat_deg=float(sig["latitude_deg"]),
+                    lon_deg=float(sig["longitude_deg"]),
+                    height_m=float(sig["height_m"]),
+                    vel_north_mps=float(sig["vel_north_mps"]),
+                    vel_east_mps=float(sig["vel_east_mps"]),
+                    azimuth_rad=float(sig["azimuth_rad"]),
+                    azimuth_rate_radps=float(sig["azimuth_rate_radps"]),
+                )
+            )
+            stream = "ins"
+        elif kind == "heartbeat":
+            if dev in self.master.nodes:
+                self.master.on_heartbeat(dev, int(sig["state"]))
+        elif kind == "emcy":
+            self.emcy.append((now_s, dev, int(sig["error_code"])))
+        if stream is None:
+            return False
+        self.last_rx_s[stream] = now_s
+        self.rx_this_cycle.add(stream)
+        return True
+
+    def update_leg_poses(self) -> None:
+        """Forward kinematics of each leg whose six cylinder positions are known -> the estimator."""
+        for i, geom in enumerate(self.geoms):
+            pos = self.cyl_pos_m[i]
+            if np.all(np.isfinite(pos)):
+                try:
+                    self.leg_poses[i] = leg_fk(pos, geom, guess=self.leg_poses[i])
+                except Exception:  # noqa: BLE001 - FK not converging must not stop the loop
+                    self.errors["leg_fk"] += 1
+        if all(p is not None for p in self.leg_poses):
+            ps = [p for p in self.leg_poses if p is not None]
+            self.estimator.on_leg_poses(
+                [p.lateral_m for p in ps], [p.height_m for p in ps], [p.yaw_rad for p in ps]
+            )
+
+    # ---- what is known ----------------------------------------------------------------------------
+    @property
+    def cylinders_known(self) -> bool:
+        """Every cylinder has reported its position."""
+        return bool(np.all(np.isfinite(self.cyl_pos_m)))
+
+    def ages(self, now_s: float) -> dict[str, float]:
+        """Stream -> time since its last frame, s (streams never seen are absent)."""
+        return {s: now_s - t for s, t in self.last_rx_s.items()}
+
+    def fresh(self, stream: str, now_s: float) -> bool:
+        """The stream's last frame is at most its timeout old."""
+        return now_s - self.last_rx_s.get(stream, -math.inf) <= self.stream_timeout_s[stream]
+
+    def drives_usable(self, now_s: float, faulted: Sequence[str]) -> list[bool]:
+        """Per wheel drive: its motion feedback is fresh and it is not faulted."""
+        return [self.fresh(f"drive{i}.motion", now_s) and f"drive{i}" not in faulted for i in range(1, 5)]
