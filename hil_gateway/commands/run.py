@@ -37,11 +37,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
+    from hil_gateway.can.buses import with_interface
     from hil_gateway.config import load_gateway_config
     from hil_gateway.errors import ConfigError
     from hil_gateway.perception.zenoh_link import ZenohConfigError
     from hil_gateway.rt import RtError, apply_rt, freeze_gc
-    from hil_gateway.service.buses import with_interface
     from hil_gateway.service.runner import SignalHandlers, make_scheduler, open_service, run_loop
     from hil_gateway.world.scenario import load_scenario
 
