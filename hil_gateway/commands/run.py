@@ -89,8 +89,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"hil-gateway run: rt: {freeze_gc().line()}", flush=True)
         print(
             f"hil-gateway run: scenario {scenario.name}, period {can_cfg.control_period_s * 1e3:.0f} ms, "
-            f"clock {cfg.clock}; SIGINT/SIGTERM stops, SIGUSR1 or "
-            '\'{"command": "resume"}\' on bitnaza/gateway/command resumes after a safe stop',
+            f"clock {cfg.clock}; SIGINT/SIGTERM stops, "
+            + ("SIGUSR1 or " if cfg.sigusr1_resume else "")
+            + '\'{"command": "resume"}\' on bitnaza/gateway/command resumes after a safe stop',
             flush=True,
         )
         duration = args.duration_s

@@ -125,6 +125,19 @@ class StateEstimator:
         """Wheel i (0..3 for W1..W4) angular speed, rad/s."""
         self.wheel_speed_radps[wheel_index] = speed_radps
 
+    def on_torque(self, u_nm: object, t_s: float) -> None:
+        """The applied motor torques (not used: this estimator has no process model)."""
+
+    @property
+    def healthy(self) -> bool:
+        """Always True: this estimator has no covariance to judge itself by."""
+        return True
+
+    @property
+    def position_std_m(self) -> float:
+        """Not known (nan): no covariance."""
+        return math.nan
+
     def on_leg_poses(self, lateral_m, height_m, yaw_rad) -> None:
         self.poses = wheel_poses_from_legs(lateral_m, height_m, yaw_rad, self.nominal_track_m)
 

@@ -18,6 +18,7 @@ from hil_gateway.tomlconf import Checks, Table, read_toml
 
 CLOCKS = ("realtime", "lockstep")
 PERCEPTION_REQUIRED = ("behaviour", "always", "never")
+ESTIMATORS = ("kalman", "raw")
 
 
 class ServiceConfigError(ConfigError):
@@ -55,10 +56,20 @@ class ServiceConfig:
             plain tracking is active), "always", or "never".
         brake_gain_nm_per_radps: controlled stop: u_i = -gain * w_i while stopping (0: plain zero torque).
         brake_torque_max_nm: bound of the braking torque, N m at the motor shaft.
-        shutdown_ramp_s: on SIGINT/SIGTERM, torque ramps linearly to zero over this time before disabling, s.
+        shutdown_brake_max_s: on SIGINT/SIGTERM the drives brake in closed loop (brake_gain) until the robot
+            is at rest (< 0.05 m/s), at most this long, then they are disabled, s.
         status_period_s: zenoh status publication period, s.
         zenoh_config: zenoh config file ("" = the shipped hil_gateway/data/zenoh-peer.json5); relative paths
             are relative to the TOML file.
+        estimator: "kalman" (hil_gateway.estimation.kalman: fuses INS at its measurement time, wheel speeds
+            and torques, gates outliers, predicts to the control instant) or "raw" (the INS solution as
+            the state, dead-reckoned from its arrival; the first pipeline's estimator, for comparison).
+        ins_latency_s: the INS's fixed delivery latency (its datasheet figure: SPAN-CPT 20 ms), s. The
+            measurement time of a solution is its GNSS time mapped to the service clock, minus this.
+        ins_position_std_m: the INS position accuracy the Kalman filter assumes (1 sigma), m (SPAN-CPT RTK:
+            0.01 m; 0 = the filter's default).
+        sigusr1_resume: SIGUSR1 counts as a resume command (off by default: a signal carries no identity;
+            on the robot resume through the authenticated zenoh command key).
     """
 
     scenario: str = "test1"
@@ -70,15 +81,22 @@ class ServiceConfig:
     perception_required: str = "behaviour"
     brake_gain_nm_per_radps: float = 0.1
     brake_torque_max_nm: float = 1.5
-    shutdown_ramp_s: float = 0.5
+    shutdown_brake_max_s: float = 5.0
     status_period_s: float = 0.1
     zenoh_config: str = ""
+    estimator: str = "kalman"
+    ins_latency_s: float = 0.02
+    ins_position_std_m: float = 0.0
+    sigusr1_resume: bool = False
 
     def __post_init__(self) -> None:
         c = Checks("service", error=ServiceConfigError)
         c.check_choice("clock", self.clock, CLOCKS)
+        c.check_choice("estimator", self.estimator, ESTIMATORS)
+        c.check_number("ins_latency_s", self.ins_latency_s, ge=0.0, le=1.0)
+        c.check_number("ins_position_std_m", self.ins_position_std_m, ge=0.0, le=10.0)
         c.check_choice("perception_required", self.perception_required, PERCEPTION_REQUIRED)
-        for name in ("lockstep_wait_s", "shutdown_ramp_s", "status_period_s"):
+        for name in ("lockstep_wait_s", "shutdown_brake_max_s", "status_period_s"):
             c.check_number(name, getattr(self, name), gt=0.0)
         for name in ("brake_gain_nm_per_radps", "brake_torque_max_nm"):
             c.check_number(name, getattr(self, name), ge=0.0)

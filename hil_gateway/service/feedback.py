@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Sequence
 from typing import Any
 
@@ -19,6 +19,8 @@ import numpy as np
 
 from hil_gateway.can.buses import BusSet
 from hil_gateway.estimation.estimator import InsSample, StateEstimator
+from hil_gateway.estimation.gnss_clock import GnssClock
+from hil_gateway.estimation.kalman import KalmanConfig, KalmanEstimator
 from hil_gateway.model.stewart import LegGeometry, LegPose, leg_fk
 from hil_gateway.service.cia402_master import Cia402Master
 from hil_gateway.service.record import CycleState
@@ -34,14 +36,48 @@ def stream_names(n_legs: int = 4, n_cyl: int = 6) -> list[str]:
     return [*names, "ins"]
 
 
-def make_estimator(scenario: Any, track_nominal_m: float) -> StateEstimator:
-    """The state estimator in the scenario's local frame (ENU around its origin), yaw from its start."""
+EMCY_KEPT = 256  # newest EMCY frames kept in full; every one is counted per (device, code)
+
+
+def make_estimator(
+    scenario: Any, track_nominal_m: float, kind: str = "kalman", ins_position_std_m: float = 0.0
+) -> StateEstimator | KalmanEstimator:
+    """The state estimator in the scenario's local frame (ENU around its origin), yaw from its start.
+
+    ``kind``: "kalman" (KalmanEstimator) or "raw" (StateEstimator), ``[service] estimator``.
+    """
     origin = EnuOrigin(*scenario.origin)
-    est = StateEstimator(
-        lambda lat, lon, h: geodetic_to_enu(lat, lon, h, origin)[:2], nominal_track_m=track_nominal_m
-    )
+
+    def to_local(lat: float, lon: float, h: float) -> tuple[float, float]:
+        e, n = geodetic_to_enu(lat, lon, h, origin)[:2]
+        return float(e), float(n)
+
+    est: StateEstimator | KalmanEstimator
+    if kind == "kalman":
+        cfg = KalmanConfig(ins_position_std_m=ins_position_std_m) if ins_position_std_m > 0 else None
+        est = KalmanEstimator(to_local, nominal_track_m=track_nominal_m, config=cfg)
+    else:
+        est = StateEstimator(to_local, nominal_track_m=track_nominal_m)
     est.set_initial_yaw(float(scenario.initial_state[2]))
     return est
+
+
+def ins_sample(sig: dict[str, Any], arrival_s: float, clock: GnssClock | None) -> InsSample:
+    """A decoded INSPVACMP's signals -> InsSample (measurement time from its GNSS time via ``clock``)."""
+    measured = clock.update(float(sig["gps_week_time_s"]), arrival_s) if clock is not None else None
+    return InsSample(
+        t_s=arrival_s,
+        lat_deg=float(sig["latitude_deg"]),
+        lon_deg=float(sig["longitude_deg"]),
+        height_m=float(sig["height_m"]),
+        vel_north_mps=float(sig["vel_north_mps"]),
+        vel_east_mps=float(sig["vel_east_mps"]),
+        azimuth_rad=float(sig["azimuth_rad"]),
+        azimuth_rate_radps=float(sig["azimuth_rate_radps"]),
+        measured_t_s=measured,
+        ins_status=int(sig["ins_status"]),
+        position_type=int(sig["position_type"]),
+    )
 
 
 class Feedback:
@@ -54,6 +90,8 @@ class Feedback:
         geoms: the four legs' geometries (``leg_geometries``).
         timeouts: ``[service.timeouts]`` (ins_s, drive_s, cylinder_s), s.
         ins_every_cycle: the INS answers at the control rate (it is then awaited in lockstep).
+        ins_latency_s: the INS's fixed delivery latency, s: GNSS time -> measurement time on the service
+            clock (estimation.gnss_clock.GnssClock).
 
     Attributes:
         stream_timeout_s: stream -> allowed age, s.
@@ -62,7 +100,8 @@ class Feedback:
         expected: streams awaited after each SYNC (those that answered the previous one).
         cyl_pos_m: (4, 6) cylinder positions, m (nan until reported).
         leg_poses: the legs' poses from ``leg_fk`` (None until all six positions are known).
-        emcy: (cycle clock s, device, error code) of every EMCY frame.
+        emcy: (cycle clock s, device, error code) of the newest EMCY frames (a ring of EMCY_KEPT).
+        emcy_counts: (device, error code) -> EMCY frames received.
         errors: leg_fk failures (``errors["leg_fk"]``).
     """
 
@@ -74,6 +113,7 @@ class Feedback:
         geoms: list[LegGeometry],
         timeouts: Any,
         ins_every_cycle: bool,
+        ins_latency_s: float = 0.0,
     ) -> None:
         self.codec = codec
         self.master = master
@@ -91,7 +131,9 @@ class Feedback:
         self.expected: set[str] = set()
         self.cyl_pos_m = np.full((4, 6), np.nan)
         self.leg_poses: list[LegPose | None] = [None] * 4
-        self.emcy: list[tuple[float, str, int]] = []
+        self.emcy: deque[tuple[float, str, int]] = deque(maxlen=EMCY_KEPT)
+        self.emcy_counts: Counter = Counter()
+        self.gnss_clock = GnssClock(latency_floor_s=ins_latency_s)
         self.errors: Counter = Counter()
 
     # ---- per cycle --------------------------------------------------------------------------------
@@ -142,24 +184,14 @@ class Feedback:
             self.cyl_pos_m[leg - 1, cyl - 1] = float(sig["position_m"])
             stream = dev
         elif kind == "ins_pva":
-            self.estimator.on_ins(
-                InsSample(
-                    t_s=now_s,
-                    lat_deg=float(sig["latitude_deg"]),
-                    lon_deg=float(sig["longitude_deg"]),
-                    height_m=float(sig["height_m"]),
-                    vel_north_mps=float(sig["vel_north_mps"]),
-                    vel_east_mps=float(sig["vel_east_mps"]),
-                    azimuth_rad=float(sig["azimuth_rad"]),
-                    azimuth_rate_radps=float(sig["azimuth_rate_radps"]),
-                )
-            )
+            self.estimator.on_ins(ins_sample(sig, now_s, self.gnss_clock))
             stream = "ins"
         elif kind == "heartbeat":
             if dev in self.master.nodes:
                 self.master.on_heartbeat(dev, int(sig["state"]))
         elif kind == "emcy":
             self.emcy.append((now_s, dev, int(sig["error_code"])))
+            self.emcy_counts[(dev, int(sig["error_code"]))] += 1
         if stream is None:
             return False
         self.last_rx_s[stream] = now_s

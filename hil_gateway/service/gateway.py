@@ -37,7 +37,7 @@ from hil_gateway.service.commands import CommandSender, status_frame_fields
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.feedback import Feedback, make_estimator
 from hil_gateway.service.intake import ZenohIntake, perception_needed
-from hil_gateway.service.mission import MissionClock, ShutdownRamp, brake_torque
+from hil_gateway.service.mission import MissionClock, ShutdownRamp, at_rest, brake_torque, motion_observation
 from hil_gateway.service.record import CycleHook, CycleRecord, CycleState
 from hil_gateway.service.scheduler import CycleTick
 from hil_gateway.service.status import status_message, status_mode
@@ -90,7 +90,8 @@ class Gateway:
             perception_clock = (lambda tick: tick.t_s) if self.lockstep else (lambda tick: time.time())
         self.perception_clock = perception_clock
         d0 = float(params.track_nominal_m)
-        self.estimator = make_estimator(scenario, d0)
+        self.wheel_radius_m = float(params.wheel_radius_m)
+        self.estimator = make_estimator(scenario, d0, cfg.estimator, cfg.ins_position_std_m)
         nodes = [(f"drive{w}", codec.drive_node(w)) for w in range(1, 5)]
         nodes += [(f"leg{g}.cyl{c}", codec.cylinder_node(g, c)) for g in range(1, 5) for c in range(1, 7)]
         self.master = Cia402Master.for_nodes(nodes)
@@ -99,13 +100,16 @@ class Gateway:
         self.intake = ZenohIntake(self.obstacles, zenoh_link, perception_clock)
         geoms = leg_geometries(params)
         ins_every_cycle = can_cfg.ins.inspvacmp_rate_hz * self.period_s >= 0.999
-        self.feedback = Feedback(codec, self.master, self.estimator, geoms, cfg.timeouts, ins_every_cycle)
+        self.feedback = Feedback(
+            codec, self.master, self.estimator, geoms, cfg.timeouts, ins_every_cycle, cfg.ins_latency_s
+        )
         self.commands = CommandSender(codec, can_cfg, self.master, buses, geoms, d0)
         self.mission = MissionClock(self.period_s, controller, scenario.path)
-        self.ramp = ShutdownRamp(cfg.shutdown_ramp_s)
+        self.ramp = ShutdownRamp(cfg.shutdown_brake_max_s)
         self.shutdown_requested = False  # set by SIGINT/SIGTERM handlers (or a caller)
         self.resume_requested = False  # set by the SIGUSR1 handler; applied at the next cycle
         self.last_command: ControlCommand | None = None
+        self.consecutive_fallbacks = 0  # controller steps in a row without a valid plan
         self._now_s = 0.0
         self._cycles = 0
         self._tick = CycleTick(0, 0.0, 0.0)
@@ -167,6 +171,12 @@ class Gateway:
         """The safe-stop rules (service.supervisor) on this cycle's observations -> mode."""
         now = self._now_s
         needed = perception_needed(self.cfg.perception_required, self.last_command, self.supervisor.mode)
+        motion = None
+        if self.supervisor.mode is Mode.RUNNING and self.last_command is not None and self.estimator.has_ins:
+            x = self.estimator.state(now)
+            s_m = self.mission.arc_length_m(x)
+            fb = self.consecutive_fallbacks
+            motion = motion_observation(self.last_command, x, s_m, self.wheel_radius_m, fb, self.estimator)
         obs = Observation(
             now_s=now,
             stream_age_s=self.feedback.ages(now),
@@ -175,6 +185,7 @@ class Gateway:
             faulted_nodes=self.master.faulted,
             perception_ok=self.obstacles.perception_ok,
             perception_needed=needed,
+            motion=motion,
         )
         if self.shutdown_requested:
             self.supervisor.shutdown(now)
@@ -193,21 +204,24 @@ class Gateway:
             t = self.mission.step_time(x)
             cmd = self.controller.step(t, x, self.obstacles.visible(self.perception_clock(state.tick)))
             self.last_command = state.command = cmd
+            self.consecutive_fallbacks = 0 if cmd.solver_ok else self.consecutive_fallbacks + 1
             state.controller_t_s = t
             state.torque_nm = np.asarray(cmd.motor_torque_nm, dtype=float).copy()
             self.commands.plan(cmd, fb.cyl_pos_m)
             self.mission.advance()
-        elif mode is Mode.SHUTDOWN:
-            state.torque_nm, ramp_done = self.ramp.torque(now, self._last_torque_nm)
-            if ramp_done:
-                self.master.want_enabled = False
-        elif mode is Mode.SAFE_STOP:
+        elif mode in (Mode.SHUTDOWN, Mode.SAFE_STOP):
             usable, w = fb.drives_usable(now, self.master.faulted), self.estimator.wheel_speed_radps
             k, lim = self.cfg.brake_gain_nm_per_radps, self.cfg.brake_torque_max_nm
             state.torque_nm = brake_torque(w, usable, k, lim)
+            if mode is Mode.SHUTDOWN:
+                resting = self.estimator.has_ins and at_rest(self.estimator.state(now), self.wheel_radius_m)
+                state.torque_nm, disable = self.ramp.torque(now, state.torque_nm, resting)
+                if disable:
+                    self.master.want_enabled = False
         else:
             state.torque_nm = np.zeros(4)
         self.commands.hold_if_unplanned(fb.cyl_pos_m)
+        self.estimator.on_torque(state.torque_nm, now)
         self._last_torque_nm = state.torque_nm
 
     # ---- 7. commands ------------------------------------------------------------------------------

@@ -11,6 +11,12 @@ from typing import Any
 
 import numpy as np
 
+from hil_gateway.control.types import ControlCommand
+from hil_gateway.service.supervisor import MotionObservation
+
+SLIP_SPEED_FLOOR_MPS = 0.3  # slip (eq 8) is judged against at least this speed: at a crawl it means nothing
+STANDSTILL_MPS = 0.05  # shut-down: at rest below this body and wheel-rim speed, m/s
+
 
 class MissionClock:
     """The controller's (reference) time x*(t): advances one period per controller step, only while running.
@@ -52,6 +58,42 @@ class MissionClock:
         return t0 if math.isfinite(t0) and t0 >= 0.0 else 0.0
 
 
+def motion_observation(
+    command: ControlCommand | None,
+    x: np.ndarray,
+    robot_s_m: float,
+    wheel_radius_m: float,
+    consecutive_fallbacks: int,
+    estimator: Any,
+) -> MotionObservation:
+    """The supervisor's view of the motion under the MPC (service.supervisor.MotionObservation).
+
+    Tracking error from the command (estimate vs reference), lag = the reference's arc length minus the
+    robot's, slip of each wheel from the estimate (eq 8: (w r - vx) / max(w r, vx), with the speed floored
+    at SLIP_SPEED_FLOOR_MPS), the estimator's own health and position standard deviation.
+    """
+    err = command.tracking_error if command is not None else np.full(3, math.nan)
+    s_ref = command.info.get("s_ref_m", math.nan) if command is not None else math.nan
+    rim = np.asarray(x[6:10], float) * wheel_radius_m
+    vx = float(x[3])
+    slip = np.abs(rim - vx) / np.maximum(np.maximum(np.abs(rim), abs(vx)), SLIP_SPEED_FLOOR_MPS)
+    return MotionObservation(
+        position_error_m=float(math.hypot(err[0], err[1])),
+        yaw_error_rad=float(err[2]),
+        lag_m=float(s_ref) - robot_s_m,
+        max_abs_slip=float(np.max(slip)) if np.all(np.isfinite(slip)) else math.nan,
+        consecutive_fallbacks=consecutive_fallbacks,
+        position_std_m=float(estimator.position_std_m),
+        estimate_ok=bool(estimator.healthy),
+    )
+
+
+def at_rest(x: np.ndarray, wheel_radius_m: float) -> bool:
+    """Body and every wheel rim slower than STANDSTILL_MPS."""
+    rim = np.abs(np.asarray(x[6:10], float)) * wheel_radius_m
+    return bool(math.hypot(float(x[3]), float(x[4])) < STANDSTILL_MPS and np.all(rim < STANDSTILL_MPS))
+
+
 def brake_torque(
     wheel_speed_radps: np.ndarray, usable: Sequence[bool], gain_nm_per_radps: float, limit_nm: float
 ) -> np.ndarray:
@@ -70,27 +112,33 @@ def brake_torque(
 
 
 class ShutdownRamp:
-    """Shut-down: the torque ramps linearly from its last value to zero over ``ramp_s``, then the drives
-    are disabled; done when every node confirms, or 1 s after the ramp without every confirmation."""
+    """Shut-down in closed loop: the drives brake (``brake_torque`` on the measured wheel speeds) until the
+    robot is at rest (``at_rest``) or ``brake_max_s`` has passed, then they are disabled; done when every
+    node confirms, or ``CONFIRM_S`` after the disable without every confirmation.
 
-    CONFIRM_S = 1.0  # after the ramp, wait this long for the nodes to confirm, s
+    (The first pipeline ramped the last MPC torque to zero open loop: a robot moving at speed then rolled
+    on, or backwards on a slope, while the drives were disabled.)
+    """
 
-    def __init__(self, ramp_s: float) -> None:
-        self.ramp_s = float(ramp_s)
+    CONFIRM_S = 1.0  # after the disable, wait this long for the nodes to confirm, s
+
+    def __init__(self, brake_max_s: float) -> None:
+        self.brake_max_s = float(brake_max_s)
         self.start_s: float | None = None
-        self._from_nm = np.zeros(4)
+        self.disable_s: float | None = None
 
-    def torque(self, now_s: float, last_torque_nm: np.ndarray) -> tuple[np.ndarray, bool]:
-        """Torque at ``now_s`` (the ramp starts at the first call, from ``last_torque_nm``), N m, and
-        whether the ramp has reached zero (time to disable)."""
+    def torque(self, now_s: float, brake_nm: np.ndarray, resting: bool) -> tuple[np.ndarray, bool]:
+        """Torque at ``now_s`` (``brake_nm`` until at rest), N m, and whether to disable the drives now."""
         if self.start_s is None:
             self.start_s = now_s
-            self._from_nm = np.asarray(last_torque_nm, float).copy()
-        frac = max(0.0, 1.0 - (now_s - self.start_s) / self.ramp_s)
-        return self._from_nm * frac, frac == 0.0
+        if self.disable_s is None and (resting or now_s - self.start_s >= self.brake_max_s):
+            self.disable_s = now_s
+        if self.disable_s is not None:
+            return np.zeros(4), True
+        return np.asarray(brake_nm, float), False
 
     def done(self, now_s: float, disabled: bool) -> bool:
-        """Finished: disabled, or ``CONFIRM_S`` past the ramp without every node confirming."""
-        if self.start_s is None:
+        """Finished: disabled, or ``CONFIRM_S`` past the disable without every node confirming."""
+        if self.disable_s is None:
             return False
-        return disabled or now_s - self.start_s > self.ramp_s + self.CONFIRM_S
+        return disabled or now_s - self.disable_s > self.CONFIRM_S

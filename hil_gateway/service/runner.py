@@ -67,7 +67,8 @@ def run_loop(
 
 
 class SignalHandlers:
-    """SIGINT/SIGTERM -> ramp down and disable; SIGUSR1 -> resume. Restores the old handlers on exit."""
+    """SIGINT/SIGTERM -> brake to rest and disable; SIGUSR1 -> resume only with ``[service]
+    sigusr1_resume = true`` (a signal carries no identity). Restores the old handlers on exit."""
 
     def __init__(self, gw: Gateway) -> None:
         self.gw = gw
@@ -80,7 +81,10 @@ class SignalHandlers:
         def resume(signum: int, frame: Any) -> None:
             self.gw.resume_requested = True
 
-        for sig, fn in ((signal.SIGINT, stop), (signal.SIGTERM, stop), (signal.SIGUSR1, resume)):
+        handlers = [(signal.SIGINT, stop), (signal.SIGTERM, stop)]
+        if self.gw.cfg.sigusr1_resume:
+            handlers.append((signal.SIGUSR1, resume))
+        for sig, fn in handlers:
             self._old[sig] = signal.signal(sig, fn)
         return self
 

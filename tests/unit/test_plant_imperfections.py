@@ -20,7 +20,7 @@ from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient
-from plant_emulator.cia402 import CONTROLWORD_ENABLE_OPERATION
+from hil_gateway.can.cia402 import Controlword
 from plant_emulator.cylinder import follow_target
 from plant_emulator.drive import DriveConfig, WheelDrive
 from plant_emulator.emulator import Emulator, EmulatorConfig
@@ -165,7 +165,7 @@ def test_drive_torque_lag_is_first_order_behind_the_slew():
     cfg = DriveConfig(torque_rate_limit_nm_per_s=1e9, torque_time_constant_s=0.004)
     d = WheelDrive(node_id=1, config=cfg)
     d.nmt.state = d.nmt.state.OPERATIONAL
-    for cw in (0x06, CONTROLWORD_ENABLE_OPERATION):
+    for cw in (0x06, Controlword.ENABLE_OPERATION):
         d.receive_rpdo(cw, 5.0, 0.0)
         d.sync()
     torque = [d.update(0.001) for _ in range(20)]
@@ -176,7 +176,7 @@ def test_drive_torque_lag_is_first_order_behind_the_slew():
     slow_cfg = DriveConfig(torque_rate_limit_nm_per_s=1000.0, torque_time_constant_s=0.004)
     slow = WheelDrive(node_id=2, config=slow_cfg)
     slow.nmt.state = slow.nmt.state.OPERATIONAL
-    for cw in (0x06, CONTROLWORD_ENABLE_OPERATION):
+    for cw in (0x06, Controlword.ENABLE_OPERATION):
         slow.receive_rpdo(cw, 5.0, 0.0)
         slow.sync()
     out = [slow.update(0.001) for _ in range(5)]
@@ -190,7 +190,7 @@ def test_torque_ripple_has_the_configured_size_and_period():
     cfg = DriveConfig(torque_rate_limit_nm_per_s=1e9, torque_ripple_fraction=0.02, torque_ripple_per_rev=2)
     d = WheelDrive(node_id=1, config=cfg, ripple_phase_rad=0.4)
     d.nmt.state = d.nmt.state.OPERATIONAL
-    for cw in (0x06, CONTROLWORD_ENABLE_OPERATION):
+    for cw in (0x06, Controlword.ENABLE_OPERATION):
         d.receive_rpdo(cw, 4.0, 0.0)
         d.sync()
     theta = np.linspace(0.0, 2 * math.pi, 400, endpoint=False)

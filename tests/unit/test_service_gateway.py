@@ -150,7 +150,9 @@ def _rig(**gateway_kw):
     plant = FakePlant(cfg, plant_codec, scenario)
     buses = CanBuses(cfg)
     ctrl = FakeController()
-    scfg = ServiceConfig(clock="lockstep", lockstep_wait_s=0.5)
+    # the raw estimator: these tests check the cycle's wiring on a fake plant whose INS and wheel speeds
+    # are deliberately inconsistent (the Kalman filter has tests of its own)
+    scfg = ServiceConfig(clock="lockstep", lockstep_wait_s=0.5, estimator="raw", shutdown_brake_max_s=0.3)
     gw = Gateway(scfg, cfg, codec, buses, ctrl, scenario, params, pump=plant.pump, **gateway_kw)
     sched = LockstepScheduler(cfg.control_period_s)
     return (gw, plant, ctrl, sched), lambda: (buses.shutdown(), plant.close())
@@ -243,9 +245,13 @@ def test_bad_frames_are_counted_and_do_not_stop_the_loop(rig):
     assert gw.codec.errors["bad_length"] == 1
 
 
-def test_shutdown_ramps_torque_and_disables(rig):
+def test_shutdown_brakes_in_closed_loop_then_disables(rig):
+    """Shut-down brakes against the measured wheel speed (never the last MPC torque open loop) until at
+    rest or shutdown_brake_max_s, then disables every node. The fake plant's wheels keep turning at
+    10 rad/s, so the brake runs its full 0.3 s here."""
     gw, plant, ctrl, sched = rig
     _run(gw, sched, 15)
+    assert plant.torque[1] > 0.5  # the controller was driving forward
     gw.shutdown_requested = True
     torques = []
     for _ in range(40):
@@ -254,8 +260,10 @@ def test_shutdown_ramps_torque_and_disables(rig):
         if gw.disabled:
             break
     assert gw.disabled
-    assert all(a >= b - 1e-9 for a, b in zip(torques, torques[1:], strict=False))  # monotone ramp down
-    assert torques[0] > 0.5 and torques[-1] == 0.0
+    k, lim = gw.cfg.brake_gain_nm_per_radps, gw.cfg.brake_torque_max_nm
+    braking = [u for u in torques if u != 0.0]
+    assert braking and all(abs(u - max(-lim, -k * 10.0)) < 0.01 for u in braking)  # against w = 10 rad/s
+    assert 0.25 <= len(braking) * gw.period_s <= 0.4 and torques[-1] == 0.0
     assert all(m.state.value in ("ready_to_switch_on", "switch_on_disabled") for m in plant.sm.values())
 
 
