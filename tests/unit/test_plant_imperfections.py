@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from hil_gateway.can.buses import CanBuses
+from hil_gateway.can.cia402 import Controlword
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import config_from_dict, load_can_config
 from hil_gateway.control.config import ControllerConfig
@@ -20,7 +21,6 @@ from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient
-from hil_gateway.can.cia402 import Controlword
 from plant_emulator.cylinder import follow_target
 from plant_emulator.drive import DriveConfig, WheelDrive
 from plant_emulator.emulator import Emulator, EmulatorConfig
