@@ -2,8 +2,9 @@
 
 The plant's sensor outputs (``plant_emulator.devices.PlantDevices``: INS solutions, drive TPDO values,
 cylinder positions) are encoded to CAN frames and decoded again by the CAN codec, so they carry exactly
-the bus's resolution, and are then handed to the ``StateEstimator`` with the calls the gateway makes
-(``Gateway.apply_frame`` for ``ins_pva`` / ``drive_motion`` / ``cylinder_status``, ``update_leg_poses``).
+the bus's resolution, and are then handed to the gateway's estimator (``service.feedback``) with the calls
+the gateway makes (``Feedback.apply`` for ``ins_pva`` / ``drive_motion`` / ``cylinder_status``,
+``update_leg_poses``).
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ import numpy as np
 
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import CanConfig
-from hil_gateway.estimation.estimator import InsSample, StateEstimator
+from hil_gateway.estimation.gnss_clock import GnssClock
 from hil_gateway.model.params import RobotParams
 from hil_gateway.model.stewart import LegPose, leg_fk, leg_geometries
+from hil_gateway.service.feedback import ins_sample
 
 # statusword of an enabled cylinder (CiA 402 OPERATION ENABLED + voltage enabled + remote); the sim does
 # not read it, the codec needs one
@@ -30,8 +32,11 @@ class CanFeedback:
     Frames the codec cannot encode or decode are counted in ``errors`` (by reason) and skipped.
     """
 
-    def __init__(self, estimator: StateEstimator, can_cfg: CanConfig, params: RobotParams) -> None:
+    def __init__(
+        self, estimator: Any, can_cfg: CanConfig, params: RobotParams, gnss_clock: GnssClock | None = None
+    ) -> None:
         self.estimator = estimator
+        self.gnss_clock = gnss_clock
         self.cfg = can_cfg
         self.codec = Codec(can_cfg)
         self.geoms = leg_geometries(params)
@@ -53,19 +58,7 @@ class CanFeedback:
         if dec is None or dec.kind != "ins_pva":
             self.errors["decode:ins_pva"] += 1
             return
-        sig = dec.signals
-        self.estimator.on_ins(  # as Gateway.apply_frame
-            InsSample(
-                t_s=now_s,
-                lat_deg=float(sig["latitude_deg"]),
-                lon_deg=float(sig["longitude_deg"]),
-                height_m=float(sig["height_m"]),
-                vel_north_mps=float(sig["vel_north_mps"]),
-                vel_east_mps=float(sig["vel_east_mps"]),
-                azimuth_rad=float(sig["azimuth_rad"]),
-                azimuth_rate_radps=float(sig["azimuth_rate_radps"]),
-            )
-        )
+        self.estimator.on_ins(ins_sample(dec.signals, now_s, self.gnss_clock))  # as Feedback.apply
 
     def wheels(self, tpdos: list[Any]) -> None:
         """The drives' TPDO2 values (``plant_emulator.drive.DriveTpdo``, W1..W4)."""

@@ -8,7 +8,7 @@ plant integrates the period at 1 kHz. The plant is ``plant_emulator``'s, with a 
 - ``direct`` (``ideal``): the plant's true state; the torques act at once (the sim before profiles).
 - ``emulated`` (``bitnaza``): the emulator's own device models (``plant_emulator.devices.PlantDevices``:
   drive torque loops, encoders, cylinders, the SPAN INS with its errors and latency), their outputs
-  through the CAN codec's resolution into the gateway's ``StateEstimator``
+  through the CAN codec's resolution into the gateway's estimator (``service.feedback.make_estimator``)
   (``hil_gateway.hil.sensor_link``), as ``hil-gateway demo`` does over CAN. The mission (reference) time
   starts at the first INS solution, aligned to the robot's arc length as the gateway does.
 
@@ -18,10 +18,8 @@ The metrics are measured on the plant's true pose in both cases.
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -29,11 +27,13 @@ from hil_gateway.can.config import load_can_config
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
 from hil_gateway.control.legs import LegTargets
-from hil_gateway.estimation.estimator import StateEstimator
+from hil_gateway.estimation.gnss_clock import GnssClock
 from hil_gateway.hil.report import RunLog, compute_metrics
 from hil_gateway.hil.sensor_link import CanFeedback
 from hil_gateway.model.params import RobotParams
-from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
+from hil_gateway.service.feedback import make_estimator
+from hil_gateway.service.mission import MissionClock
+from hil_gateway.world.geodesy import EnuOrigin
 from hil_gateway.world.scenario import Scenario
 from plant_emulator.devices import PlantDevices, plant_models
 from plant_emulator.emulator import EmulatorConfig
@@ -68,13 +68,15 @@ def run_closed_loop(
     plant_surface: str | None = None,
     plant: PlantProfile | str | None = None,
     seed: int = 0,
+    estimator_kind: str = "kalman",
 ) -> SimResult:
     """Simulate the scenario in closed loop; returns the log and the metrics (see report.compute_metrics).
 
     ``plant``: the plant profile (object, shipped name or file; None: ``DEFAULT_PLANT_PROFILE``),
     ``seed`` the run's seed for its random models. ``plant_params`` / ``plant_surface`` give the plant
     other base parameters or another road surface than the controller's model (the profile's mismatch is
-    applied on top).
+    applied on top). ``estimator_kind``: the gateway's ``[service] estimator`` for the emulated
+    sensor path ("kalman" or "raw").
     """
     profile = plant if isinstance(plant, PlantProfile) else load_plant_profile(plant)
     cfg = config or ControllerConfig.preset(scenario.controller)
@@ -125,14 +127,13 @@ def run_closed_loop(
         summary = models.summary()
         devices = PlantDevices(models, plant_scenario)
         physics = devices.physics
-        estimator = StateEstimator(
-            lambda lat, lon, h: geodetic_to_enu(lat, lon, h, origin)[:2],
-            nominal_track_m=params.track_nominal_m,
-        )
-        estimator.set_initial_yaw(float(scenario.initial_state[2]))
-        link = CanFeedback(estimator, can_cfg, params)
+        # the gateway's estimator, configured as on the robot: the INS's datasheet latency (the profile's
+        # nominal figure, not this seed's draw) and position accuracy
+        estimator = make_estimator(scenario, params.track_nominal_m, estimator_kind)
+        link = CanFeedback(estimator, can_cfg, params, GnssClock(latency_floor_s=models.ins.latency_s))
         delivered: list = []
         mission_t: float | None = None
+        clock = MissionClock(dt, ctl, scenario.path)
         max_cycles = int(round((duration + STARTUP_MARGIN_S) / dt))
         for _ in range(max_cycles):
             if mission_t is not None and mission_t >= duration - 1e-9:
@@ -148,7 +149,7 @@ def run_closed_loop(
                 x = estimator.state(now)
                 x_true = physics.state.copy()
                 if mission_t is None:
-                    mission_t = aligned_mission_time(ctl, scenario, x)
+                    mission_t = clock.aligned_start(x)
                 obstacles = scenario.visible_obstacles(x_true[0], x_true[1], x_true[2], mission_t)
                 cmd = ctl.step(mission_t, x, obstacles)
                 log.add(
@@ -162,6 +163,7 @@ def run_closed_loop(
                 torque, targets = cmd.motor_torque_nm, legs.elongations(cmd)
                 mission_t += dt
             devices.command(torque, targets)
+            estimator.on_torque(torque, now)
             try:
                 delivered = devices.advance(dt)
             except RuntimeError as e:
@@ -181,17 +183,6 @@ def run_closed_loop(
         summary,
         feedback_errors,
     )
-
-
-def aligned_mission_time(controller: Any, scenario: Scenario, x: np.ndarray) -> float:
-    """Mission time at which the reference reaches the robot's arc length (as the gateway's
-    ``align_mission_time``: the robot rolled before the first measurement), s."""
-    time_of_s = getattr(controller, "time_of_s", None)
-    if time_of_s is None:
-        return 0.0
-    s_m, _ = scenario.path.project(float(x[0]), float(x[1]))
-    t0 = float(time_of_s(max(0.0, float(s_m))))
-    return t0 if math.isfinite(t0) and t0 >= 0.0 else 0.0
 
 
 def _result(
