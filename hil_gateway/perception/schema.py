@@ -5,6 +5,8 @@ A message is one UTF-8 JSON object::
     {"schema_version": 1, "id": "box-1", "stamp_s": 12.34, "s_m": 30.0, "lateral_m": 0.0,
      "width_m": 1.6, "height_m": 0.4, "length_m": 0.4, "kind": "box"}
 
+Optional members (v1, default 0: a static obstacle): ``vel_s_mps`` and ``vel_lateral_mps``, the
+obstacle's velocity along and across the path (left positive) at ``stamp_s``, m/s (a walking pedestrian).
 Unknown extra members are ignored (forward compatibility inside version 1). Anything else that is
 wrong raises ``ObstacleRejected`` with a short machine-readable ``reason`` the caller counts.
 """
@@ -35,6 +37,12 @@ _NUMBERS: dict[str, tuple[float | None, float | None]] = {
     "width_m": (0.0, 50.0),
     "height_m": (0.0, 20.0),
     "length_m": (0.0, 100.0),
+}
+
+# optional members (default 0.0), same rules as _NUMBERS
+_OPTIONAL_NUMBERS: dict[str, tuple[float | None, float | None]] = {
+    "vel_s_mps": (-20.0, 20.0),
+    "vel_lateral_mps": (-20.0, 20.0),
 }
 
 # rejection reasons (counter keys)
@@ -77,7 +85,7 @@ class FreshnessLimits:
     max_future_s: float = 0.5
 
 
-def _number(obj: dict, key: str) -> float:
+def _number(obj: dict, key: str, bounds: dict | None = None) -> float:
     if key not in obj:
         raise ObstacleRejected("missing_field", key)
     v = obj[key]
@@ -86,7 +94,7 @@ def _number(obj: dict, key: str) -> float:
     if isinstance(v, int) and not -MAX_ABS_INT <= v <= MAX_ABS_INT:
         raise ObstacleRejected("out_of_range", f"{key} is an integer of {len(str(abs(v)))} digits")
     v = float(v)
-    lo, hi = _NUMBERS[key]
+    lo, hi = (bounds or _NUMBERS)[key]
     if not math.isfinite(v) or (lo is not None and v < lo) or (hi is not None and v > hi):
         raise ObstacleRejected("out_of_range", f"{key}={v!r} outside [{lo}, {hi}]")
     return v
@@ -141,6 +149,8 @@ def parse_obstacle_event(
     if not isinstance(ident, str) or not (0 < len(ident) <= MAX_ID_LEN) or not ident.isprintable():
         raise ObstacleRejected("bad_id", f"id must be a printable string of 1..{MAX_ID_LEN} characters")
     values = {key: _number(obj, key) for key in _NUMBERS}
+    for key in _OPTIONAL_NUMBERS:
+        values[key] = _number(obj, key, _OPTIONAL_NUMBERS) if key in obj else 0.0
     if values["width_m"] <= 0.0 or values["length_m"] <= 0.0:
         raise ObstacleRejected("out_of_range", "width_m and length_m must be > 0")
     kind = obj.get("kind", "unknown")
@@ -167,4 +177,8 @@ def encode_obstacle_event(event: ObstacleEvent) -> bytes:
         "length_m": float(event.length_m),
         "kind": event.kind,
     }
+    for key in _OPTIONAL_NUMBERS:  # only a moving obstacle carries them (older readers ignore them)
+        v = float(getattr(event, key, 0.0))
+        if v != 0.0:
+            obj[key] = v
     return json.dumps(obj, separators=(",", ":")).encode("utf-8")

@@ -18,6 +18,8 @@ class ObstacleEvent:
         height_m: height above ground, m.
         length_m: extent along the path, m.
         kind: "box", "pedestrian", "unknown", ...
+        vel_s_mps: velocity along the path at stamp_s, m/s (0: static; optional, schema v1).
+        vel_lateral_mps: velocity across the path at stamp_s, m/s, left positive (0: static).
     """
 
     id: str
@@ -28,3 +30,15 @@ class ObstacleEvent:
     height_m: float
     length_m: float
     kind: str = "unknown"
+    vel_s_mps: float = 0.0
+    vel_lateral_mps: float = 0.0
+
+    @property
+    def moving_speed_mps(self) -> float:
+        """|velocity| in the path frame, m/s."""
+        return float((self.vel_s_mps**2 + self.vel_lateral_mps**2) ** 0.5)
+
+    def predicted(self, t_s: float) -> tuple[float, float]:
+        """(s_m of the near edge, lateral_m of the centre) at time t_s, constant velocity from stamp_s."""
+        dt = t_s - self.stamp_s
+        return self.s_m + self.vel_s_mps * dt, self.lateral_m + self.vel_lateral_mps * dt

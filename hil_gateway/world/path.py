@@ -7,6 +7,7 @@ positive, 1/m); eq 2 of the paper gives its magnitude K and the turning directio
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -24,6 +25,9 @@ class Segment:
         type: "straight" (length_m), "arc" (radius_m, angle_deg, left positive) or "lane_change"
             (length_m along the entry direction, offset_m sideways, left positive; quintic profile
             with zero curvature at both ends).
+        free_width_left_m, free_width_right_m: free (drivable, empty) space beside the path on this
+            segment, from the path's centre line to its edge on that side, m; None (default): not known,
+            the robot must stay on its path (no detour to that side).
     """
 
     type: str
@@ -31,6 +35,8 @@ class Segment:
     radius_m: float = 0.0
     angle_deg: float = 0.0
     offset_m: float = 0.0
+    free_width_left_m: float | None = None
+    free_width_right_m: float | None = None
 
     def validate(self) -> None:
         """Raise ValueError for an unknown type or a non-physical dimension."""
@@ -45,6 +51,9 @@ class Segment:
                 raise ValueError(f"lane_change segment needs length_m > 0, got {self.length_m}")
         else:
             raise ValueError(f"unknown segment type {self.type!r} (straight | arc | lane_change)")
+        for w in (self.free_width_left_m, self.free_width_right_m):
+            if w is not None and not w >= 0.0:
+                raise ValueError(f"free widths must be >= 0 m, got {w}")
 
 
 def _segment_samples(seg: Segment) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -88,6 +97,7 @@ class Path:
         s_all, x_all, y_all, k_all = [np.array([0.0])], [np.array([x0_m])], [np.array([y0_m])], []
         psi_end, s_end, px, py = heading0_rad, 0.0, x0_m, y0_m
         k_first = None
+        self._free: list[tuple[float, float, float | None, float | None]] = []
         for seg in segments:
             seg.validate()
             s, x, y, k = _segment_samples(seg)
@@ -105,6 +115,7 @@ class Path:
                 psi_end += np.deg2rad(seg.angle_deg)
             elif seg.type == "lane_change":
                 psi_end += 0.0
+            self._free.append((s_end, s_end + s[-1], seg.free_width_left_m, seg.free_width_right_m))
             s_end += s[-1]
             px, py = X[-1], Y[-1]
         s_raw = np.concatenate(s_all)
@@ -149,10 +160,28 @@ class Path:
         k = np.interp(self._clip(s_m), self.s, self.kappa)
         return np.where((s_m < 0.0) | (s_m > self.length_m), 0.0, k)
 
-    def project(self, X_m: float, Y_m: float) -> tuple[float, float]:
-        """Closest point of the path: (s_m, lateral_m), lateral left of the path positive."""
-        d2 = (self.x - X_m) ** 2 + (self.y - Y_m) ** 2
-        i = int(np.argmin(d2))
+    def free_width(self, s0_m: float, s1_m: float) -> tuple[float | None, float | None]:
+        """Smallest free width (left, right) over the segments touching [s0_m, s1_m], m (None: unknown)."""
+        out: list[float | None] = []
+        for side in (2, 3):
+            widths = [f[side] for f in self._free if f[0] <= s1_m and f[1] >= s0_m]
+            out.append(None if not widths or any(w is None for w in widths) else float(min(widths)))
+        return out[0], out[1]
+
+    def project(
+        self, X_m: float, Y_m: float, s_hint_m: float | None = None, window_m: float | None = None
+    ) -> tuple[float, float]:
+        """Closest point of the path: (s_m, lateral_m), lateral left of the path positive.
+
+        With ``s_hint_m`` and ``window_m`` only the samples within +-window_m of s_hint_m are searched
+        (a path that comes back near itself cannot make the projection jump).
+        """
+        lo, hi = 0, len(self.s)
+        if s_hint_m is not None and window_m is not None and math.isfinite(s_hint_m):
+            lo = int(np.clip(np.searchsorted(self.s, s_hint_m - window_m), 0, len(self.s) - 1))
+            hi = int(np.clip(np.searchsorted(self.s, s_hint_m + window_m), lo + 1, len(self.s)))
+        d2 = (self.x[lo:hi] - X_m) ** 2 + (self.y[lo:hi] - Y_m) ** 2
+        i = lo + int(np.argmin(d2))
         c, sn = np.cos(self.psi[i]), np.sin(self.psi[i])
         dx, dy = X_m - self.x[i], Y_m - self.y[i]
         along = c * dx + sn * dy

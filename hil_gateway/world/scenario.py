@@ -311,13 +311,17 @@ def scenario_from_dict(doc: dict[str, Any], src: str = "<dict>", wheel_radius_m:
         w = f"{src} [[path]] #{i + 1}"
         if not isinstance(st, dict):
             raise ScenarioError(f"{w}: must be a table")
-        _check_keys(st, {"type", "length_m", "radius_m", "angle_deg", "offset_m"}, w)
+        seg_keys = {"type", "length_m", "radius_m", "angle_deg", "offset_m"}
+        _check_keys(st, seg_keys | {"free_width_left_m", "free_width_right_m"}, w)
+        free = [_num(st, k, w) if k in st else None for k in ("free_width_left_m", "free_width_right_m")]
         seg = Segment(
             type=str(st.get("type", "")),
             length_m=_num(st, "length_m", w, 0.0),
             radius_m=_num(st, "radius_m", w, 0.0),
             angle_deg=_num(st, "angle_deg", w, 0.0),
             offset_m=_num(st, "offset_m", w, 0.0),
+            free_width_left_m=free[0],
+            free_width_right_m=free[1],
         )
         try:
             seg.validate()

@@ -118,6 +118,8 @@ BASE = {"name": "x", "duration_s": 5.0, "path": [{"type": "straight", "length_m"
         ({"obstacles": [{"s_m": 40, "width_m": 1, "height_m": 1}]}, "outside the path"),
         ({"grades": [{"s_start_m": 1, "s_end_m": 5, "grade_deg": 30}]}, "27 deg"),
         ({"speed": {"stop_at_end": "yes"}}, "stop_at_end"),
+        ({"path": [{"type": "straight", "length_m": 5, "free_width_left_m": -1}]}, "free widths"),
+        ({"path": [{"type": "straight", "length_m": 5, "free_left": 2}]}, "unknown key"),
     ],
 )
 def test_bad_scenarios_give_clear_errors(change, match):
@@ -129,3 +131,34 @@ def test_bad_scenarios_give_clear_errors(change, match):
 def test_missing_scenario_names_the_shipped_ones():
     with pytest.raises(ScenarioError, match="test1"):
         load_scenario("no_such_scenario")
+
+
+def test_free_width_beside_the_path_per_segment():
+    doc = {
+        **BASE,
+        "path": [
+            {"type": "straight", "length_m": 10.0, "free_width_left_m": 3.0},
+            {"type": "straight", "length_m": 10.0, "free_width_left_m": 2.0, "free_width_right_m": 1.0},
+        ],
+    }
+    path = scenario_from_dict(doc).path
+    assert path.free_width(1.0, 5.0) == (3.0, None)  # the right side is not known on segment 1
+    assert path.free_width(12.0, 15.0) == (2.0, 1.0)
+    assert path.free_width(5.0, 15.0) == (2.0, None)  # the smallest over both segments
+    assert scenario_from_dict(BASE).path.free_width(0.0, 10.0) == (None, None)  # default: unknown
+
+
+def test_windowed_projection_does_not_jump_to_a_far_part_of_the_path():
+    # a hairpin: the return leg passes 1 m from the outgoing one
+    doc = {
+        **BASE,
+        "path": [
+            {"type": "straight", "length_m": 10.0},
+            {"type": "arc", "radius_m": 0.5, "angle_deg": 180.0},
+            {"type": "straight", "length_m": 10.0},
+        ],
+    }
+    path = scenario_from_dict(doc).path
+    s_global, _ = path.project(5.0, 0.6)  # nearer the return leg (y = 1 m)
+    s_near, lat = path.project(5.0, 0.6, s_hint_m=5.0, window_m=3.0)
+    assert s_global > 10.0 and s_near == pytest.approx(5.0, abs=0.01) and lat == pytest.approx(0.6)

@@ -55,6 +55,23 @@ def test_encode_then_parse_round_trips():
     assert parse_obstacle_event(encode_obstacle_event(ev), now_s=3.3) == ev
 
 
+def test_optional_velocity_members_default_to_zero_and_round_trip():
+    assert parse_obstacle_event(_msg(), now_s=10.0).vel_lateral_mps == 0.0  # old messages: static
+    ev = parse_obstacle_event(_msg(vel_s_mps=-0.2, vel_lateral_mps=1), now_s=10.0)
+    assert (ev.vel_s_mps, ev.vel_lateral_mps) == (-0.2, 1.0) and ev.moving_speed_mps > 1.0
+    assert parse_obstacle_event(encode_obstacle_event(ev), now_s=10.0) == ev
+    static = ObstacleEvent("b", 1.0, 5.0, 0.0, 1.0, 0.4, 0.4, "box")
+    assert b"vel_" not in encode_obstacle_event(static)  # a static event encodes as before
+    with pytest.raises(ObstacleRejected) as exc:
+        parse_obstacle_event(_msg(vel_lateral_mps=30.0), now_s=10.0)
+    assert exc.value.reason == "out_of_range"
+    with pytest.raises(ObstacleRejected) as exc:
+        parse_obstacle_event(_msg(vel_s_mps="fast"), now_s=10.0)
+    assert exc.value.reason == "bad_type"
+    # the constant-velocity prediction
+    assert ev.predicted(12.0) == pytest.approx((30.0 - 0.4, -0.2 + 2.0))
+
+
 @pytest.mark.parametrize(
     ("payload", "reason"),
     [
