@@ -1,10 +1,13 @@
 """The event-based MPC controller: one ``step`` per control cycle (used by ``sim`` and the service).
 
-Per cycle: validate the state, update the event trigger and behaviours from the perceived obstacles
-(eqs 9-11), build the reference over the horizon (x*, curvature -> Ackermann steering, eqs 1-2, planned
-track d(t)), cut the horizon at the next switch time (eq 13), solve the MPC (eqs 12-15), and return the
-first input. A failed or late solve, or a bad state, yields the shifted previous solution with
-``solver_ok = False`` - never no command.
+Per cycle: validate the state, project it onto the path (where the robot is), update the event trigger
+and behaviours from the perceived obstacles (eqs 9-11) on the robot's arc length, gate them on the
+measured leg pose, keep the time law consistent with the robot (lag monitor, re-timing, stops: see
+``control.reference``), build the reference over the horizon (x*, curvature -> Ackermann steering,
+eqs 1-2, planned track d(t), detour offset), cut the horizon at the next switch time (eq 13), solve the
+MPC (eqs 12-15), and return the first input. A failed or late solve, or a bad state, yields the shifted
+previous solution with ``solver_ok = False`` - never no command. ``reset`` re-aligns the mission from
+the measured state (cold start, resume).
 """
 
 from __future__ import annotations
@@ -17,10 +20,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil_gateway.control.behaviours import BehaviourPlanner, RobotGeometry, TriggerConfig
+from hil_gateway.control.behaviours import BehaviourPlanner, Progress, RobotGeometry, TriggerConfig
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.mpc import PredictionModel, SolveResult, StageData, block_index, make_solver
-from hil_gateway.control.types import ControlCommand
+from hil_gateway.control.reference import (
+    ReferenceConfig,
+    ReferenceManager,
+    ReferenceStatus,
+    offset_reference,
+)
+from hil_gateway.control.types import ControlCommand, LegState
 from hil_gateway.model.dynamics import N_U, N_X
 from hil_gateway.model.params import RobotParams
 from hil_gateway.model.steering import max_curvature_1pm
@@ -54,6 +63,14 @@ def traction_torque_limit_nm(params: RobotParams, surface: str) -> float:
     return mu_max * params.mass_kg * params.gravity_mps2 / 4.0 * params.wheel_radius_m / k
 
 
+def traction_decel_mps2(params: RobotParams, surface: str, u_max_nm: float) -> float:
+    """Deceleration the four wheels can give with motor torque u_max_nm, bounded by the tire's peak
+    friction on ``surface`` (the torque of traction_torque_limit_nm): 4 k_i u / (R m), m/s^2."""
+    u = min(abs(u_max_nm), traction_torque_limit_nm(params, surface))
+    k = params.gear_ratio * params.gear_efficiency
+    return 4.0 * k * u / (params.wheel_radius_m * params.mass_kg)
+
+
 def wrap_angle(a: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
@@ -71,12 +88,17 @@ class ControllerStats:
     timeouts: int = 0
     stale_state: int = 0
     zero_torque: int = 0
+    retimes: int = 0
+    lag_exceeded: int = 0
+    max_lag_m: float = 0.0
+    stop_overruns: int = 0
+    resets: int = 0
     last_status: str = ""
     statuses: dict = field(default_factory=dict)
 
 
 class EventMpcController:
-    """Event-based MPC of the paper (section 3); ``step(t_s, x, obstacles) -> ControlCommand``."""
+    """Event-based MPC of the paper (section 3); ``step(t_s, x, obstacles, legs) -> ControlCommand``."""
 
     def __init__(
         self,
@@ -84,6 +106,7 @@ class EventMpcController:
         params: RobotParams,
         scenario: Scenario,
         trigger: TriggerConfig | None = None,
+        reference: ReferenceConfig | None = None,
     ):
         config.validate()
         if config.traction_factor is not None:  # no torque the tires cannot transmit (wheel spin)
@@ -95,10 +118,20 @@ class EventMpcController:
         self.params = params
         self.scenario = scenario
         self.geom = RobotGeometry.from_params(params)
-        self.planner = BehaviourPlanner(self.geom, trigger or TriggerConfig())
+        self.planner = BehaviourPlanner(
+            self.geom,
+            trigger or TriggerConfig(),
+            speed=scenario.speed,
+            path_length_m=scenario.path.length_m,
+            free_width=scenario.path.free_width,
+        )
         self.model = PredictionModel(params, scenario.surface, config)
         self.solver = make_solver(self.model, config)
-        self.law: TimeLaw = scenario.time_law
+        ref_cfg = reference or ReferenceConfig()
+        a_hard = ref_cfg.hard_decel_fraction * traction_decel_mps2(params, scenario.surface, config.u_max_nm)
+        self.ref = ReferenceManager(
+            scenario.path, scenario.speed, scenario.time_law, a_hard, ref_cfg, scenario.speed.stop_at_end
+        )
         self.stats = ControllerStats()
         self.kappa_max = 0.95 * max_curvature_1pm(
             params.leg.steer_max_rad, params.wheelbase_m, params.track_max_m
@@ -110,22 +143,26 @@ class EventMpcController:
         self._last_x: np.ndarray | None = None
         self._fallback_run = 0  # consecutive fallback cycles
         self._repeats = 0  # consecutive cycles with a bit-identical state
-        self._stop_request_m: float | None = None  # nearest stop already applied to the time law, m
+        self._progress: Progress | None = None  # where the robot was at the last good state
+        self._aligned = False  # the law has been aligned with a measured state (reset)
 
     # ---- reference ------------------------------------------------------------------------------
+    @property
+    def law(self) -> TimeLaw:
+        """The current time law s*(t) (control.reference.ReferenceManager keeps it)."""
+        return self.ref.law
+
     def time_of_s(self, s_m: float) -> float:
         """When the current time law reaches arc length s_m, s (inf if it never does)."""
-        if s_m > self.law.s[-1]:
-            return math.inf
-        return float(np.interp(s_m, self.law.s, self.law.t))
+        return self.ref.law.time_of_s(s_m)
 
     def horizon(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(times (N+1,), x_ref (N+1, 3), p (N, 6)) over the prediction horizon from t_s."""
         N, h = self.cfg.np_steps, self.cfg.dt_s
         tk = t_s + h * np.arange(N + 1)
         s = self.law.s_at(tk)
-        x_ref = self.scenario.path.poses_at(s)
-        kappa = np.clip(self.scenario.path.curvature_at(s), -self.kappa_max, self.kappa_max)
+        x_ref, kappa = offset_reference(self.scenario.path, s, *self.planner.lateral_offset(s))
+        kappa = np.clip(kappa, -self.kappa_max, self.kappa_max)
         d = self.planner.track_at(tk)
         p = np.zeros((N, 6))
         p[:, :4] = ackermann_angles_vec(kappa[:N], self.params.wheelbase_m, d[:N])
@@ -145,19 +182,30 @@ class EventMpcController:
 
     # ---- one cycle ------------------------------------------------------------------------------
     def _valid_obstacles(self, obstacles: Sequence[ObstacleEvent] | None) -> list[ObstacleEvent]:
-        """The well-formed obstacles (finite numbers, positive extents, str id); the rest are counted."""
+        """The well-formed obstacles (finite numbers, positive extents, str id); the rest are counted.
+
+        The optional velocities (vel_s_mps, vel_lateral_mps) default to 0 when an object has none.
+        """
         good = []
+        names = ("s_m", "lateral_m", "width_m", "height_m", "length_m", "stamp_s")
         for ob in obstacles or ():
-            vals = tuple(
-                getattr(ob, k, None) for k in ("s_m", "lateral_m", "width_m", "height_m", "length_m")
-            )
+            vals = tuple(getattr(ob, k, None) for k in names)
+            vel = tuple(getattr(ob, k, 0.0) for k in ("vel_s_mps", "vel_lateral_mps"))
             if (
                 isinstance(getattr(ob, "id", None), str)
                 and all(
-                    isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in vals
+                    isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in vals + vel
                 )
-                and min(vals[2:]) > 0
+                and min(vals[2:5]) > 0
             ):
+                if not isinstance(ob, ObstacleEvent):
+                    ob = ObstacleEvent(
+                        ob.id,
+                        *(float(v) for v in vals[5:] + vals[:5]),
+                        str(getattr(ob, "kind", "unknown")),
+                        *vel,
+                    )
                 good.append(ob)
             else:
                 self.stats.bad_obstacle += 1
@@ -172,46 +220,92 @@ class EventMpcController:
         moving = max(math.hypot(x[3], x[4]), rim) > self.cfg.stale_speed_mps
         return bool(self._repeats >= self.cfg.stale_repeats and moving)
 
-    def _apply_stop(self, t_s: float) -> None:
-        s_stop = self.planner.stop_s_m()
-        if s_stop is None:
+    def _state_ok(self, x: np.ndarray) -> bool:
+        return x.shape == (N_X,) and bool(np.all(np.isfinite(x)))
+
+    def reset(self, t_s: float, x: np.ndarray) -> None:
+        """Re-align the mission from the measured state x (10,) at t_s (cold start, resume after a stop).
+
+        The time law restarts at the robot's arc length and speed along the path (ramping to the
+        scenario's speed with its acceleration), the warm start is cleared (the next solve starts cold),
+        and the behaviour plans are re-scheduled on the new timing. A bad x only clears the warm start.
+        """
+        self.stats.resets += 1
+        self._align(t_s, np.asarray(x, dtype=float).reshape(-1))
+
+    def _align(self, t_s: float, x: np.ndarray) -> None:
+        self._U = self._X = None
+        self._fallback_run = 0
+        self._repeats = 0
+        self._last_x = None
+        if not self._state_ok(x):
             return
-        if self.law.s_stop_m is not None and self.law.s_stop_m <= s_stop + 1e-6:
-            return
-        if self._stop_request_m is not None and self._stop_request_m <= s_stop + 1e-6:
-            return  # this stop (or a nearer one) is already in the law
-        self._stop_request_m = s_stop
-        s_now, v_now = float(self.law.s_at(t_s)), float(self.law.v_at(t_s))
-        # a stop closer than the braking distance (obstacle seen late, or behind the reference) is moved
-        # to where the law's steepest deceleration (2 decel_mps2) ends: a reference that stops at once
-        # would make the MPC lock the wheels
-        brake_m = v_now**2 / (2.0 * 2.0 * self.scenario.speed.decel_mps2)
-        self.law = TimeLaw(
-            self.scenario.speed,
-            self.scenario.duration_s + 5.0,
-            t0_s=t_s,
-            s0_m=s_now,
-            v0_mps=v_now,
-            s_stop_m=max(s_stop, s_now + brake_m),
-        )
+        self.ref._s_hint = None  # the robot may be anywhere: a global projection
+        prog = self.ref.progress(x)
+        self._progress = prog
+        self.ref.reset(t_s, prog, self.planner.stop_requests(t_s, prog, None, 0.0))
+        self.planner.schedule(t_s, self.time_of_s, prog)
+        self._aligned = True
+
+    def _reference(
+        self,
+        t_s: float,
+        x: np.ndarray,
+        obstacles: Sequence[ObstacleEvent] | None,
+        legs: LegState | None,
+    ) -> ReferenceStatus:
+        """Behaviours and time law of this cycle from where the robot is (before the horizon is built)."""
+        good = self._state_ok(x)
+        if good and not self._aligned:
+            self._align(t_s, x)  # first good state: cold start from it
+        prog = self.ref.progress(x) if good else self._progress
+        if legs is not None and not (
+            isinstance(legs, LegState) and math.isfinite(legs.track_m) and math.isfinite(legs.body_raise_m)
+        ):
+            legs = None  # unusable leg poses: planned pose
+        planner = self.planner
+        planner.update(self._valid_obstacles(obstacles), t_s, self.time_of_s, prog)
+        if prog is None:  # no good state yet: the reference's own timing
+            st = self.ref.update(t_s, None, [], 0.0)
+            return st
+        brake = self.ref.brake_distance_m(prog.v_mps)
+        requests = planner.stop_requests(t_s, prog, legs, brake, self.time_of_s)
+        speed = math.hypot(x[3], x[4]) if good else abs(prog.v_mps)
+        st = self.ref.update(t_s, prog if good else None, requests, speed)
+        if st.rebuilt:
+            planner.schedule(t_s, self.time_of_s, prog)
+        self._progress = prog
+        self.stats.retimes = self.ref.retimes
+        self.stats.lag_exceeded = self.ref.lag_exceeded
+        self.stats.max_lag_m = self.ref.max_lag_m
+        self.stats.stop_overruns = self.ref.overruns
+        return st
 
     def _initial_guess(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         u0 = np.zeros((self.cfg.nc_steps, N_U))
         X = self.model.rollout(x0, u0, p)
         return u0, X
 
-    def step(self, t_s: float, x: np.ndarray, obstacles: Sequence[ObstacleEvent] = ()) -> ControlCommand:
-        """One control cycle at time t_s (s) with measured state x (10,), see the module docstring."""
+    def step(
+        self,
+        t_s: float,
+        x: np.ndarray,
+        obstacles: Sequence[ObstacleEvent] = (),
+        legs: LegState | None = None,
+    ) -> ControlCommand:
+        """One control cycle at time t_s (s) with measured state x (10,), see the module docstring.
+
+        ``legs``: the measured leg pose (track, body raise); None: the planned pose is assumed.
+        """
         t_start = time.perf_counter()
         self.stats.cycles += 1
         x = np.asarray(x, dtype=float).reshape(-1)
         planner = self.planner
-        planner.update(self._valid_obstacles(obstacles), t_s, self.time_of_s)
-        self._apply_stop(t_s)
+        ref_status = self._reference(t_s, x, obstacles, legs)
         tk, x_ref, p = self.horizon(t_s)
         n_eff = self.horizon_steps(t_s)
         gamma = planner.gamma_at(t_s)
-        behaviour = planner.behaviour_at(t_s)
+        behaviour = planner.behaviour_at(t_s, float(self.law.s_at(t_s)))
         status = ""
         ok = False
         iterations = 0
@@ -291,6 +385,13 @@ class EventMpcController:
                 "iterations": iterations,
                 "x_ref": x_ref[0].copy(),
                 "s_ref_m": float(self.law.s_at(t_s)),
+                "v_ref_mps": float(self.law.v_at(t_s)),
+                "s_robot_m": float(self._progress.s_m) if self._progress is not None else math.nan,
+                "lag_m": ref_status.lag_m,
+                "lag_exceeded": ref_status.lag_exceeded,
+                "retimed": ref_status.retimed,
+                "stop_kind": ref_status.stop_kind,
+                "standstill_hold": ref_status.holding,
                 "fallbacks": self.stats.fallbacks,
             },
         )

@@ -34,3 +34,16 @@ class ControlCommand:
     solver_ok: bool
     tracking_error: np.ndarray
     info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class LegState:
+    """The legs' measured pose, as the service knows it from the cylinder positions (forward kinematics).
+
+    Attributes:
+        track_m: measured track width d (wheel centre to centre), m.
+        body_raise_m: measured body raise above the nominal clearance, m.
+    """
+
+    track_m: float
+    body_raise_m: float

@@ -75,8 +75,10 @@ def test_horizon_is_cut_at_the_next_switch_time():
     ctl_nc = EventMpcController(dataclasses.replace(cfg, horizon_cut=False), PARAMS, sc)
     ctl_nc.planner.update([box], 0.0, ctl_nc.time_of_s)
     assert ctl_nc.horizon_steps(t_up0 - 0.5) == 60
-    # the controller reports the cut horizon and solves fewer active inputs near the switch
-    x = sc.initial_state
+    # the controller reports the cut horizon and solves fewer active inputs near the switch (the robot
+    # where its reference is: the plan is scheduled on the robot's arc length)
+    x = sc.initial_state.copy()
+    x[0] = float(ctl.law.s_at(t_up0 - 0.5))
     cmd = ctl.step(t_up0 - 0.5, x, [box])
     assert cmd.info["n_eff"] == 25 and cmd.solver_ok
 

@@ -10,7 +10,7 @@ import pytest
 from test_control_mpc import straight  # tests/unit is on sys.path (no __init__.py)
 
 from hil_gateway.control.config import ControllerConfig
-from hil_gateway.control.controller import EventMpcController
+from hil_gateway.control.controller import EventMpcController, traction_decel_mps2
 from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.obstacles import ObstacleEvent
@@ -103,7 +103,9 @@ def test_the_stale_state_check_is_off_by_default():
     assert all(c.solver_ok for c in cmds) and ctl.stats.stale_state == 0
 
 
-def test_late_uncrossable_obstacle_brakes_within_the_time_law_deceleration():
+def test_late_uncrossable_obstacle_brakes_at_the_traction_limited_deceleration():
+    # before: a stop closer than the comfort braking distance was moved out to where 2 x decel_mps2 ends
+    # (through the wall); now the reference brakes at once with the hard, traction-limited deceleration
     sc = straight(speed=1.5)
     ctl = EventMpcController(ControllerConfig.preset("no2"), PARAMS, sc)
     x = sc.initial_state.copy()
@@ -114,8 +116,12 @@ def test_late_uncrossable_obstacle_brakes_within_the_time_law_deceleration():
     decel = -np.diff(v) / 0.005
     assert v[0] == pytest.approx(1.5, abs=0.01) and v[-1] == 0.0
     moving = v[1:] > 1e-6
-    assert np.max(decel[moving]) <= 2.0 * sc.speed.decel_mps2 + 1e-6  # no step to standstill
-    assert np.max(-np.diff(v)) < 0.02  # the last step (the table stops at s_stop) is a few mm/s
+    a_hard = ctl.ref.a_hard_mps2
+    a_tire = traction_decel_mps2(PARAMS, sc.surface, ctl.cfg.u_max_nm)
+    assert 4.0 < a_hard <= a_tire < 12.0  # a fraction of what the tires transmit on dry asphalt
+    assert np.max(decel[moving]) == pytest.approx(a_hard, rel=1e-6)  # not the comfort 0.5 m/s^2
+    assert float(ctl.law.s_final_m) == pytest.approx(9.0 + 1.5**2 / (2.0 * a_hard))  # stops at once
+    assert np.max(-np.diff(v)) <= a_hard * 0.005 + 1e-9  # a ramp, no step to standstill
 
 
 @pytest.mark.parametrize("lateral_m", [0.3, -0.3])

@@ -7,12 +7,14 @@ import pytest
 
 from hil_gateway.control.behaviours import (
     BehaviourPlanner,
+    Progress,
     RobotGeometry,
     TriggerConfig,
     decide,
     gamma_of,
     required_track_m,
 )
+from hil_gateway.control.types import LegState
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.obstacles import ObstacleEvent
 
@@ -126,15 +128,26 @@ def test_uncrossable_obstacle_makes_a_stop_before_it():
     assert planner.switch_times() == []
 
 
-def test_obstacle_seen_too_late_to_adjust_becomes_a_stop():
+def test_obstacle_seen_too_late_ramps_at_once_and_the_gate_holds_before_its_zone():
+    # before: a late widen became a stop for the rest of the run; now the legs widen at once and the
+    # reference holds the robot before the zone until they report the pose (then it crosses)
     planner = BehaviourPlanner(GEOM, CFG)
     o = ob(1.6, 0.4, s=20.0, oid="late")
-    # ready-by time is 20 - reach - margin = 18.75 s at 1 m/s; the ramp needs 0.38 / 0.15 = 2.5 s
-    planner.update([o], 17.0, _law())
+    # ready-by point is 20 - reach - margin = 18.75 m; the ramp needs 0.38 / 0.15 = 2.5 s; at 1 m/s the
+    # robot at 17 m would be there at 18.75 s
+    here = Progress(s_m=17.0, v_mps=1.0)
+    planner.update([o], 17.0, _law(), here)
     p = planner.plans["late"]
-    assert p.decision == "stop" and p.s_stop_m == pytest.approx(20.0 - GEOM.front_reach_m - CFG.stop_gap_m)
-    assert planner.gamma_at(17.5) == 0 and planner.track_at(19.0) == pytest.approx(GEOM.track_nominal_m)
-    # seen in time: widen
+    assert p.decision == "widen" and p.late and p.up_started and p.t_up0 == 17.0
+    enter = 20.0 - GEOM.front_reach_m - CFG.zone_margin_m
+    reqs = planner.stop_requests(17.0, here, None, brake_m=0.1, time_of_s=_law())
+    assert [(r.kind, r.source) for r in reqs] == [("gate", "late")] and reqs[0].s_m == pytest.approx(enter)
+    assert planner.behaviour_at(17.0) == "hold"
+    # held before the zone; once the legs report the target pose the hold is lifted
+    waiting = Progress(s_m=enter - 0.05, v_mps=0.0)
+    assert planner.stop_requests(18.0, waiting, LegState(1.45, 0.0), 0.0, _law())  # still narrow
+    assert planner.stop_requests(19.6, waiting, LegState(p.d_target_m, 0.0), 0.0, _law()) == []
+    # seen in time: widen, not late, no hold while the legs follow the plan
     planner2 = BehaviourPlanner(GEOM, CFG)
     planner2.update([o], 16.0, _law())
-    assert planner2.plans["late"].decision == "widen"
+    assert planner2.plans["late"].decision == "widen" and not planner2.plans["late"].late
