@@ -138,6 +138,7 @@ class PlantPhysics:
         self.contacts: list[ObstacleContact] = []
         self._in_contact: set[str] = set()
         self.max_abs_slip = 0.0
+        self.window_max_abs_slip = 0.0  # largest |lambda_i| since the last take_window_slip()
         self.elevation_m = 0.0
         self.s_m, self.lateral_m = self._project()
         self.grade_rad = float(scenario.grade_at(self.s_m))
@@ -317,6 +318,13 @@ class PlantPhysics:
         lam = float(np.max(np.abs((wr - v_wx) / den)))
         if lam > self.max_abs_slip:
             self.max_abs_slip = lam
+        if lam > self.window_max_abs_slip:
+            self.window_max_abs_slip = lam
+
+    def take_window_slip(self) -> float:
+        """Largest |lambda_i| (eq 8) since the previous call (one control period, say); restarts it."""
+        lam, self.window_max_abs_slip = self.window_max_abs_slip, 0.0
+        return lam
 
     def _project(self) -> tuple[float, float]:
         return self.scenario.path.project(float(self.state[0]), float(self.state[1]))

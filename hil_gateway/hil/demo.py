@@ -33,8 +33,7 @@ import numpy as np
 
 from hil_gateway.can.config import load_can_config
 from hil_gateway.hil.plant_side import DirectBuses, Fault, PlantReport, PlantSide
-from hil_gateway.hil.report import RunLog, compute_metrics, write_metrics, write_plots
-from hil_gateway.hil.sim import END_TOLERANCE_M
+from hil_gateway.hil.report import RunLog, completion_metrics, compute_metrics, write_metrics, write_plots
 from hil_gateway.service.buses import with_interface
 from hil_gateway.service.config import ServiceConfig, load_service_config
 from hil_gateway.service.gateway import Gateway
@@ -283,10 +282,12 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 plant_report = PlantReport(**json.loads(rep_path.read_text()))
             except (OSError, ValueError, TypeError):
                 plant_report = PlantReport()
-        # as hil-gateway sim: complete when the robot's true centre is within END_TOLERANCE_M of the end
+        # as hil-gateway sim: from the plant's true trajectory (report.completion_metrics)
         final = plant_report.final_state
         s_end = float(scenario.path.project(final[0], final[1])[0]) if len(final) >= 2 else math.nan
-        completed = bool(s_end >= scenario.path.length_m - END_TOLERANCE_M)
+        true = np.asarray(plant_report.true_log, dtype=float).reshape(-1, 4)
+        end = completion_metrics(true[:, 0], true[:, 1], true[:, 2], true[:, 3], scenario.path.length_m)
+        completed = bool(end.pop("completed"))
         sched_stats = sched.stats.summary()
         lat = np.asarray(gw.log.feedback_to_command_s) * 1e3
         extra = {
@@ -303,6 +304,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             "obstacle_events_rejected": dict(gw.obstacles.rejected),
             "perception_published": int(plant_report.perception_published),
             "mission_time_s": float(gw.mission_t_s),
+            **end,
             "final_s_m": s_end,
             "path_length_m": float(scenario.path.length_m),
             "run_cycles": int(res.cycles),

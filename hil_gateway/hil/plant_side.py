@@ -141,6 +141,8 @@ class PlantReport:
     perception_published: int = 0
     emulator_stats: dict = field(default_factory=dict)
     speed_log: list[tuple[float, float]] = field(default_factory=list)  # (t_s, speed m/s) every 0.1 s
+    # the plant's true trajectory, one row per control period: (t_s, arc length m, speed m/s, max |slip|)
+    true_log: list[tuple[float, float, float, float]] = field(default_factory=list)
 
 
 class PlantSide:
@@ -182,6 +184,8 @@ class PlantSide:
         if self.perception is not None:
             self.perception.step(t, float(x[0]), float(x[1]), float(x[2]))
         speed = float(np.hypot(x[3], x[4]))
+        ph = emu.physics
+        self.report.true_log.append((float(t), float(ph.s_m), speed, float(ph.take_window_slip())))
         if self.report.stopped_after_fault_s and self.report.stopped_after_fault_s[-1] is None:
             if speed < self.STOP_SPEED_MPS:
                 self.report.stopped_after_fault_s[-1] = t

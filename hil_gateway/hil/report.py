@@ -88,6 +88,72 @@ class RunLog:
         return out
 
 
+END_TOLERANCE_M = 0.2
+"""A run is complete when the robot's true centre ends within this of the path's end (and overshot it by
+no more than this), m."""
+REST_SPEED_MPS = 0.05
+"""... and its true speed is below this, m/s."""
+SLIP_BOUND = 0.10
+"""Bound of |lambda_i| (eq 8) for ``slip_over_bound_s``: 10 %, below the Burckhardt peak (17 % on dry
+asphalt) with margin; the slip penalty of the MPC keeps normal driving far below it."""
+
+
+def completion_metrics(
+    t_s,
+    s_m,
+    speed_mps,
+    slip,
+    path_length_m: float,
+    end_tolerance_m: float = END_TOLERANCE_M,
+    rest_speed_mps: float = REST_SPEED_MPS,
+    slip_bound: float = SLIP_BOUND,
+) -> dict:
+    """Honest end-of-run metrics from the plant's TRUE trajectory (shared by ``sim`` and ``demo``).
+
+    Args:
+        t_s, s_m, speed_mps, slip: per-cycle samples (n,): time, the true centre's arc length along the
+            path (projection), its speed |v| and the largest |lambda_i| of the cycle (nan: unknown).
+        path_length_m: length of the path.
+
+    Returns: ``completed`` (ended within end_tolerance_m of the end, at rest below rest_speed_mps, and
+    never more than end_tolerance_m past the end), ``overshoot_m`` (largest distance past the end, >= 0),
+    ``final_distance_m`` (|end - final arc length|), ``final_speed_mps``, ``slip_over_bound_s`` (time with
+    the cycle's max |slip| above ``slip_bound``) and ``slip_bound``.
+    """
+    t = np.asarray(t_s, dtype=float).reshape(-1)
+    s = np.asarray(s_m, dtype=float).reshape(-1)
+    v = np.asarray(speed_mps, dtype=float).reshape(-1)
+    lam = np.asarray(slip, dtype=float).reshape(-1)
+    out = {
+        "completed": False,
+        "overshoot_m": float("nan"),
+        "final_distance_m": float("nan"),
+        "final_speed_mps": float("nan"),
+        "slip_over_bound_s": float("nan"),
+        "slip_bound": float(slip_bound),
+    }
+    if len(t) == 0 or not (len(t) == len(s) == len(v) == len(lam)):
+        return out
+    overshoot = max(float(np.nanmax(s)) - path_length_m, 0.0) if np.any(np.isfinite(s)) else float("nan")
+    final_d = abs(path_length_m - float(s[-1]))
+    final_v = abs(float(v[-1]))
+    dt = np.diff(t, append=t[-1] + (float(np.median(np.diff(t))) if len(t) > 1 else 0.0))
+    over = np.isfinite(lam) & (lam > slip_bound)
+    out.update(
+        completed=bool(
+            np.isfinite(final_d)
+            and final_d <= end_tolerance_m
+            and final_v < rest_speed_mps
+            and overshoot <= end_tolerance_m
+        ),
+        overshoot_m=overshoot,
+        final_distance_m=final_d,
+        final_speed_mps=final_v,
+        slip_over_bound_s=float(np.sum(dt[over])) if np.any(np.isfinite(lam)) else float("nan"),
+    )
+    return out
+
+
 def compute_metrics(log: RunLog, scenario, completed: bool, dt_s: float = 0.02, **extra) -> dict:
     """The metrics.json content of a run.
 
@@ -95,7 +161,8 @@ def compute_metrics(log: RunLog, scenario, completed: bool, dt_s: float = 0.02, 
     max_abs_error_yaw_deg, rms_error_lateral_m, solve_ms_median, solve_ms_p99, solve_ms_max,
     fallbacks, gamma_active_s, behaviours (seconds per behaviour), and when Gamma was 1:
     peak_error_lateral_gamma1_m (signed, left +), max_abs_error_xy_gamma1_m; plus ``extra``
-    (collisions, max_abs_slip, ...). Errors are over the whole run.
+    (collisions, max_abs_slip, ...; ``completion_metrics`` gives the end-of-run keys). Errors are over
+    the whole run. ``completed`` (given) wins over a "completed" in ``extra``.
     """
     a = log.arrays()
     n = len(a["t"])
@@ -141,6 +208,7 @@ def compute_metrics(log: RunLog, scenario, completed: bool, dt_s: float = 0.02, 
         m["peak_error_lateral_gamma1_m"] = float(lateral[g1][i])  # signed, left positive
         m["max_abs_error_xy_gamma1_m"] = float(np.max(np.abs(e[g1, :2])))
     m.update(extra)
+    m["completed"] = bool(completed)
     return m
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from hil_gateway.cli import main
 from hil_gateway.control.types import ControlCommand
-from hil_gateway.hil.report import RunLog, compute_metrics, write_metrics, write_plots
+from hil_gateway.hil.report import RunLog, completion_metrics, compute_metrics, write_metrics, write_plots
 
 REQUIRED = {
     "scenario",
@@ -76,3 +76,43 @@ def test_sim_command_rejects_a_bad_scenario(tmp_path, capsys):
     bad.write_text('name = "bad"\nduration_s = 1.0\n')
     assert main(["sim", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "[[path]]" in capsys.readouterr().err
+
+
+def _approach(t, s_end, overshoot=0.0, v_end=0.0):
+    """A synthetic true trajectory: drives to s_end (+ overshoot, then back), final speed v_end."""
+    s = np.minimum(t, s_end + overshoot)
+    back = t > s_end + overshoot
+    s = np.where(back, np.maximum(s_end + overshoot - (t - (s_end + overshoot)), s_end), s)
+    v = np.where(s < s_end + overshoot, 1.0, 0.0)
+    v[-1] = v_end
+    return s, v
+
+
+def test_completion_metrics_from_a_true_trajectory():
+    t = np.arange(0.0, 20.0, 0.02)
+    L = 10.0
+    s, v = _approach(t, L)
+    m = completion_metrics(t, s, v, np.zeros_like(t), L)
+    assert m["completed"] and m["overshoot_m"] == 0.0 and m["final_distance_m"] == pytest.approx(0.0)
+    # ends at the end, but went 0.5 m past it on the way: not complete (before: complete)
+    s, v = _approach(t, L, overshoot=0.5)
+    m = completion_metrics(t, s, v, np.zeros_like(t), L)
+    assert not m["completed"] and m["overshoot_m"] == pytest.approx(0.5)
+    assert m["final_distance_m"] == pytest.approx(0.0, abs=0.03)
+    # at the end but still rolling at 0.1 m/s
+    s, v = _approach(t, L, v_end=0.1)
+    assert not completion_metrics(t, s, v, np.zeros_like(t), L)["completed"]
+    # 0.3 m short, at rest (before: complete within 0.5 m)
+    s, v = _approach(t, L - 0.3)
+    m = completion_metrics(t, s, v, np.zeros_like(t), L)
+    assert not m["completed"] and m["final_distance_m"] == pytest.approx(0.3)
+    # 0.15 m short at rest: within 0.2 m
+    s, v = _approach(t, L - 0.15)
+    assert completion_metrics(t, s, v, np.zeros_like(t), L)["completed"]
+    # slip above the bound during 11 cycles of 20 ms
+    slip = np.zeros_like(t)
+    slip[100:111] = 0.3
+    slip[200] = 0.05
+    m = completion_metrics(t, *_approach(t, L), slip, L, slip_bound=0.1)
+    assert m["slip_over_bound_s"] == pytest.approx(11 * 0.02)
+    assert not completion_metrics([], [], [], [], L)["completed"]
