@@ -27,8 +27,9 @@ from hil_gateway.can.config import load_can_config
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
 from hil_gateway.control.legs import LegTargets
+from hil_gateway.control.types import LegState
 from hil_gateway.estimation.gnss_clock import GnssClock
-from hil_gateway.hil.report import RunLog, compute_metrics
+from hil_gateway.hil.report import RunLog, completion_metrics, compute_metrics
 from hil_gateway.hil.sensor_link import CanFeedback
 from hil_gateway.model.params import RobotParams
 from hil_gateway.service.feedback import make_estimator
@@ -41,11 +42,24 @@ from plant_emulator.ins import InsConfig
 from plant_emulator.physics import PhysicsOptions, PlantPhysics
 from plant_emulator.profile import PlantProfile, load_plant_profile
 
-END_TOLERANCE_M = 0.5
-"""The run is complete when the robot's centre is within this of the path's end, m."""
-
 STARTUP_MARGIN_S = 1.0
 """Emulated I/O: plant time allowed beyond the duration for the first INS solution to arrive, s."""
+
+
+@dataclass
+class TrueTrajectory:
+    """The plant's true trajectory after each control period (for ``report.completion_metrics``)."""
+
+    t_s: list[float] = dataclasses.field(default_factory=list)
+    s_m: list[float] = dataclasses.field(default_factory=list)
+    speed_mps: list[float] = dataclasses.field(default_factory=list)
+    slip: list[float] = dataclasses.field(default_factory=list)
+
+    def sample(self, physics: PlantPhysics) -> None:
+        self.t_s.append(physics.t_s)
+        self.s_m.append(physics.s_m)
+        self.speed_mps.append(float(np.hypot(physics.state[3], physics.state[4])))
+        self.slip.append(physics.take_window_slip())
 
 
 @dataclass
@@ -69,6 +83,8 @@ def run_closed_loop(
     plant: PlantProfile | str | None = None,
     seed: int = 0,
     estimator_kind: str = "kalman",
+    initial_state: np.ndarray | None = None,
+    measured_legs: bool = True,
 ) -> SimResult:
     """Simulate the scenario in closed loop; returns the log and the metrics (see report.compute_metrics).
 
@@ -76,7 +92,10 @@ def run_closed_loop(
     ``seed`` the run's seed for its random models. ``plant_params`` / ``plant_surface`` give the plant
     other base parameters or another road surface than the controller's model (the profile's mismatch is
     applied on top). ``estimator_kind``: the gateway's ``[service] estimator`` for the emulated
-    sensor path ("kalman" or "raw").
+    sensor path ("kalman" or "raw"). ``initial_state``: the plant's state at t = 0 (default: the
+    scenario's, on the reference at its initial speed). ``measured_legs``: hand the controller the leg
+    pose (direct: the plant's; emulated: the estimator's from the cylinder feedback) as the gateway does;
+    else None (the planned pose).
     """
     profile = plant if isinstance(plant, PlantProfile) else load_plant_profile(plant)
     cfg = config or ControllerConfig.preset(scenario.controller)
@@ -86,6 +105,7 @@ def run_closed_loop(
     )
     base = plant_params or params
     log = RunLog(scenario=scenario.name, controller=cfg.name, solver=cfg.solver)
+    truth = TrueTrajectory()
     dt = cfg.dt_s
     duration = duration_s if duration_s is not None else scenario.duration_s
     legs = LegTargets(params)
@@ -96,6 +116,7 @@ def run_closed_loop(
             profile.plant_params(base),
             plant_scenario,
             options=PhysicsOptions(cylinder_time_constant_s=profile.cylinder.time_constant_s),
+            initial_state=initial_state,
         )
         summary = profile.summary(seed, InsConfig())  # the controller sees the true state: no INS errors
         n_cycles = int(round(duration / dt))
@@ -103,7 +124,8 @@ def run_closed_loop(
             t = k * dt
             x = physics.state.copy()
             obstacles = scenario.visible_obstacles(x[0], x[1], x[2], t)
-            cmd = ctl.step(t, x, obstacles)
+            leg_state = LegState(physics.track_m, physics.body_raise_m) if measured_legs else None
+            cmd = ctl.step(t, x, obstacles, legs=leg_state)
             log.add(t, x, cmd, track_actual_m=physics.track_m, slip=physics.max_abs_slip)
             physics.set_motor_torque(cmd.motor_torque_nm)
             physics.set_cylinder_targets(legs.elongations(cmd))
@@ -112,6 +134,7 @@ def run_closed_loop(
             except RuntimeError as e:  # the plant diverged: stop the run and report it
                 diverged = str(e)
                 break
+            truth.sample(physics)
         feedback_errors: dict = {}
     else:
         can_cfg = load_can_config()
@@ -125,7 +148,7 @@ def run_closed_loop(
             torque_rate_limit_nm_per_s=EmulatorConfig().torque_rate_limit_nm_per_s,
         )
         summary = models.summary()
-        devices = PlantDevices(models, plant_scenario)
+        devices = PlantDevices(models, plant_scenario, initial_state=initial_state)
         physics = devices.physics
         # the gateway's estimator, configured as on the robot: the INS's datasheet latency (the profile's
         # nominal figure, not this seed's draw) and position accuracy
@@ -151,7 +174,13 @@ def run_closed_loop(
                 if mission_t is None:
                     mission_t = clock.aligned_start(x)
                 obstacles = scenario.visible_obstacles(x_true[0], x_true[1], x_true[2], mission_t)
-                cmd = ctl.step(mission_t, x, obstacles)
+                poses = estimator.poses
+                leg_state = (
+                    LegState(poses.track_m, poses.body_raise_m)
+                    if measured_legs and poses is not None
+                    else None
+                )
+                cmd = ctl.step(mission_t, x, obstacles, legs=leg_state)
                 log.add(
                     mission_t,
                     x_true,
@@ -169,6 +198,8 @@ def run_closed_loop(
             except RuntimeError as e:
                 diverged = str(e)
                 break
+            if mission_t is not None:
+                truth.sample(physics)
         feedback_errors = dict(link.errors)
     wall = time.perf_counter() - wall0
     return _result(
@@ -182,6 +213,7 @@ def run_closed_loop(
         wall,
         summary,
         feedback_errors,
+        truth,
     )
 
 
@@ -196,9 +228,11 @@ def _result(
     wall: float,
     plant_summary: dict,
     feedback_errors: dict,
+    truth: TrueTrajectory,
 ) -> SimResult:
     s_end, _ = scenario.path.project(physics.state[0], physics.state[1])
-    completed = not diverged and s_end >= scenario.path.length_m - END_TOLERANCE_M
+    end = completion_metrics(truth.t_s, truth.s_m, truth.speed_mps, truth.slip, scenario.path.length_m)
+    completed = bool(end.pop("completed")) and not diverged
     metrics = compute_metrics(
         log,
         scenario,
@@ -212,7 +246,12 @@ def _result(
         path_length_m=float(scenario.path.length_m),
         diverged=diverged,
         wall_s=wall,
+        **end,
         controller_stats={
+            "retimes": ctl.stats.retimes,
+            "lag_exceeded": ctl.stats.lag_exceeded,
+            "max_lag_m": ctl.stats.max_lag_m,
+            "stop_overruns": ctl.stats.stop_overruns,
             "bad_state": ctl.stats.bad_state,
             "bad_obstacle": ctl.stats.bad_obstacle,
             "solver_failures": ctl.stats.solver_failures,

@@ -270,13 +270,26 @@ def scenario_from_dict(
 
     segments = []
     for t in top.tables("path"):
-        t.check_keys({"type", "length_m", "radius_m", "angle_deg", "offset_m"})
+        t.check_keys(
+            {
+                "type",
+                "length_m",
+                "radius_m",
+                "angle_deg",
+                "offset_m",
+                "free_width_left_m",
+                "free_width_right_m",
+            }
+        )
+        free = [t.number(k) if k in t else None for k in ("free_width_left_m", "free_width_right_m")]
         seg = Segment(
             type=str(t.get("type", "")),
             length_m=t.number("length_m", 0.0),
             radius_m=t.number("radius_m", 0.0),
             angle_deg=t.number("angle_deg", 0.0),
             offset_m=t.number("offset_m", 0.0),
+            free_width_left_m=free[0],
+            free_width_right_m=free[1],
         )
         try:
             seg.validate()
