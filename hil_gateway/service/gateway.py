@@ -28,7 +28,7 @@ import can
 import numpy as np
 
 from hil_gateway.can.buses import BusSet
-from hil_gateway.control.types import ControlCommand
+from hil_gateway.control.types import ControlCommand, LegState
 from hil_gateway.model.stewart import leg_geometries
 from hil_gateway.perception.obstacles import ObstacleTable
 from hil_gateway.perception.zenoh_link import GatewayZenoh
@@ -46,7 +46,13 @@ from hil_gateway.world.obstacles import ObstacleEvent
 
 
 class Controller(Protocol):
-    def step(self, t_s: float, x: np.ndarray, obstacles: Sequence[ObstacleEvent] = ()) -> ControlCommand: ...
+    def step(
+        self,
+        t_s: float,
+        x: np.ndarray,
+        obstacles: Sequence[ObstacleEvent] = (),
+        legs: LegState | None = None,
+    ) -> ControlCommand: ...
 
 
 class Gateway:
@@ -110,6 +116,7 @@ class Gateway:
         self.resume_requested = False  # set by the SIGUSR1 handler; applied at the next cycle
         self.last_command: ControlCommand | None = None
         self.consecutive_fallbacks = 0  # controller steps in a row without a valid plan
+        self._resumes_seen = 0
         self._now_s = 0.0
         self._cycles = 0
         self._tick = CycleTick(0, 0.0, 0.0)
@@ -202,7 +209,15 @@ class Gateway:
         if mode is Mode.RUNNING and self.estimator.has_ins:
             x = self.estimator.state(now)
             t = self.mission.step_time(x)
-            cmd = self.controller.step(t, x, self.obstacles.visible(self.perception_clock(state.tick)))
+            if self.supervisor.resumes != self._resumes_seen:  # resumed: cold start from the measured state
+                self._resumes_seen = self.supervisor.resumes
+                reset = getattr(self.controller, "reset", None)
+                if reset is not None:
+                    reset(t, x)
+            poses = self.estimator.poses
+            legs = LegState(poses.track_m, poses.body_raise_m) if poses is not None else None
+            visible = self.obstacles.visible(self.perception_clock(state.tick))
+            cmd = self.controller.step(t, x, visible, legs=legs)
             self.last_command = state.command = cmd
             self.consecutive_fallbacks = 0 if cmd.solver_ok else self.consecutive_fallbacks + 1
             state.controller_t_s = t

@@ -123,7 +123,7 @@ class FakeController:
         self.calls = []
         self.behaviour = behaviour
 
-    def step(self, t_s, x, obstacles=()):
+    def step(self, t_s, x, obstacles=(), legs=None):
         self.calls.append((t_s, np.array(x), list(obstacles)))
         return ControlCommand(
             np.full(4, 2.0), np.zeros(4), 1.4, 0.0, 0, self.behaviour, 1e-3, True, np.zeros(3)

@@ -12,7 +12,8 @@ import pytest
 
 from hil_gateway.cli import main
 
-DEMO_MISSION_S = 1.0  # mission time of the recorded demo, s: start-up plus 50 controller cycles
+DEMO_MISSION_S = 1.1  # mission time of the recorded demo, s: start-up plus >= 50 controller cycles (the
+# mission starts where the reference meets the estimated robot, slightly after t = 0)
 
 
 @pytest.fixture(scope="module")
