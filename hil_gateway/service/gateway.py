@@ -116,7 +116,6 @@ class Gateway:
         self.resume_requested = False  # set by the SIGUSR1 handler; applied at the next cycle
         self.last_command: ControlCommand | None = None
         self.consecutive_fallbacks = 0  # controller steps in a row without a valid plan
-        self._resumes_seen = 0
         self._now_s = 0.0
         self._cycles = 0
         self._tick = CycleTick(0, 0.0, 0.0)
@@ -207,17 +206,10 @@ class Gateway:
         now, fb = self._now_s, self.feedback
         state.mission_t_s = self.mission.t_s
         if mode is Mode.RUNNING and self.estimator.has_ins:
-            x = self.estimator.state(now)
-            t = self.mission.step_time(x)
-            if self.supervisor.resumes != self._resumes_seen:  # resumed: cold start from the measured state
-                self._resumes_seen = self.supervisor.resumes
-                reset = getattr(self.controller, "reset", None)
-                if reset is not None:
-                    reset(t, x)
-            poses = self.estimator.poses
+            x, poses = self.estimator.state(now), self.estimator.poses
             legs = LegState(poses.track_m, poses.body_raise_m) if poses is not None else None
             visible = self.obstacles.visible(self.perception_clock(state.tick))
-            cmd = self.controller.step(t, x, visible, legs=legs)
+            t, cmd = self.mission.command(x, visible, legs, self.supervisor.resumes)
             self.last_command = state.command = cmd
             self.consecutive_fallbacks = 0 if cmd.solver_ok else self.consecutive_fallbacks + 1
             state.controller_t_s = t

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from hil_gateway.control.types import ControlCommand
+from hil_gateway.control.types import ControlCommand, LegState
 from hil_gateway.service.supervisor import MotionObservation
 
 SLIP_SPEED_FLOOR_MPS = 0.3  # slip (eq 8) is judged against at least this speed: at a crawl it means nothing
@@ -32,6 +32,24 @@ class MissionClock:
         self.path = path
         self.t_s = 0.0  # mission time, s
         self.started = False
+        self._resumes_seen = 0
+
+    def command(
+        self, x: np.ndarray, obstacles: Sequence[Any], legs: LegState | None, resumes: int
+    ) -> tuple[float, ControlCommand]:
+        """One controller step at the mission time: (mission time, command).
+
+        ``resumes``: the supervisor's resume count; when it changed since the last step the robot was
+        resumed after a safe stop, and the controller cold-starts from the measured state
+        (``controller.reset``: reference re-aligned to where the robot is, warm start cleared).
+        """
+        t = self.step_time(x)
+        if resumes != self._resumes_seen:
+            self._resumes_seen = resumes
+            reset = getattr(self.controller, "reset", None)
+            if reset is not None:
+                reset(t, x)
+        return t, self.controller.step(t, x, obstacles, legs=legs)
 
     def step_time(self, x: np.ndarray) -> float:
         """The mission time for a controller step at state ``x``, s (aligns it at the first step)."""
