@@ -19,6 +19,7 @@ import can
 from hil_gateway.can.config import BusConfig, CanConfig
 
 RECV_ERROR_PAUSE_S = 0.01  # after a failed receive, wait this long before the next try, s
+RX_QUEUE_MAX = 20_000  # frames waiting between the receive threads and the caller; more are dropped, counted
 POLL_PAUSE_S = 0.0002  # several wires read in the caller's thread: pause between rounds of polls, s
 
 
@@ -115,7 +116,7 @@ class CanBuses:
                 raise ValueError(f"unknown bus {n!r} (configured: {', '.join(cfg.buses)})")
         self._by_key: dict[tuple[str, str], can.BusABC] = {}
         self._name_of_key: dict[tuple[str, str], str] = {}
-        self._queue: queue.Queue[tuple[str, can.Message]] = queue.Queue()
+        self._queue: queue.Queue[tuple[str, can.Message]] = queue.Queue(maxsize=RX_QUEUE_MAX)
         self._notifiers: list[can.Notifier] = []
         self._direct: tuple[str, can.BusABC] | None = None
         self._polled: list[tuple[str, can.BusABC]] = []
@@ -148,7 +149,10 @@ class CanBuses:
 
         class _ToQueue(can.Listener):
             def on_message_received(self, msg: can.Message) -> None:
-                q.put((name, msg))
+                try:  # bounded: a flood the caller cannot keep up with is dropped and counted
+                    q.put_nowait((name, msg))
+                except queue.Full:
+                    errors[f"rx_overflow:{name}"] += 1
 
             def on_error(self, exc: Exception) -> None:
                 # called in the receive thread when bus.recv raised (e.g. the interface went down): count

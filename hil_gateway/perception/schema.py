@@ -61,6 +61,8 @@ REASONS = (
     "bad_id",
     "stale",
     "from_future",
+    "table_full",  # obstacle table: more ids at once than it holds (perception.obstacles)
+    "internal_error",  # obstacle table: the parser failed unexpectedly (a bug; counted, never raised)
 )
 
 

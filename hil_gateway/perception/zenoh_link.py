@@ -7,20 +7,27 @@ Key expressions (docs/perception.md, docs/service.md):
     bitnaza/gateway/command             anyone -> gateway, JSON {"command": "resume" | "stop"}
     bitnaza/gateway/alive               liveliness token of the gateway
 
-Zenoh calls the callbacks below on its own threads; they only put into ``Inbox`` objects.
+Zenoh calls the callbacks below on its own threads; they only put into inboxes, after a size check on
+the payload (larger ones are counted and never copied). Every sample is labelled with who sent it
+(``sender_of``): the ``sender`` its publisher put in the sample's attachment (``{"sender": "NAME"}`` or
+plain ``NAME``) and, when the publisher set source info, its zenoh session id. The label is what the
+publisher claims; who may publish at all is the zenoh router's access control (README, "Security model
+of the command path").
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
 from hil_gateway.errors import ConfigError
-from hil_gateway.perception.obstacles import Inbox
-from hil_gateway.perception.schema import ObstacleRejected, decode_json_text
+from hil_gateway.perception.obstacles import FairInbox, Inbox
+from hil_gateway.perception.schema import MAX_PAYLOAD_BYTES, ObstacleRejected, decode_json_text
 from hil_gateway.resources import data_path
 
 KEY_OBSTACLES = "bitnaza/perception/obstacles"
@@ -31,6 +38,54 @@ KEY_GATEWAY_ALIVE = "bitnaza/gateway/alive"
 
 COMMANDS = ("resume", "stop")
 MAX_COMMAND_BYTES = 1024  # a command is one short JSON object; larger payloads are refused unparsed
+MAX_ATTACHMENT_BYTES = 256  # a sender label; longer attachments are not read
+_SENDER_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9._@:/-]{0,63}")
+ANONYMOUS = "anonymous"
+
+
+@dataclass(frozen=True)
+class Received:
+    """A payload as it arrived, with the sender label (``sender_of``)."""
+
+    payload: bytes
+    sender: str = ANONYMOUS
+
+
+def sender_label(attachment: bytes | None, zid: str | None = None) -> str:
+    """The sender label of a sample: its attachment's ``sender`` (JSON ``{"sender": NAME}`` or the plain
+    text NAME, 1-64 characters of ``[A-Za-z0-9._@:/-]``; otherwise ``anonymous``), plus ``@`` and the
+    first 8 hex digits of the publisher's zenoh id when known. Total: never raises."""
+    name = ANONYMOUS
+    if attachment is not None and 0 < len(attachment) <= MAX_ATTACHMENT_BYTES:
+        try:
+            text = attachment.decode("utf-8").strip()
+            if text.startswith("{"):
+                obj = json.loads(text)
+                text = obj.get("sender", "") if isinstance(obj, dict) else ""
+            if isinstance(text, str) and _SENDER_RE.fullmatch(text):
+                name = text
+        except (ValueError, RecursionError):
+            pass
+    if zid:
+        name = f"{name}@{zid[:8]}"
+    return name
+
+
+def sender_of(sample: Any) -> str:
+    """``sender_label`` of a zenoh sample (attachment; source info's zenoh id when the publisher set it)."""
+    try:
+        att = sample.attachment
+        raw = att.to_bytes() if att is not None and len(att) <= MAX_ATTACHMENT_BYTES else None
+        info = sample.source_info
+        zid = str(info.source_id.zid) if info is not None else None
+    except Exception:  # noqa: BLE001 - a label must never cost the sample
+        raw, zid = None, None
+    return sender_label(raw, zid)
+
+
+def sender_attachment(name: str) -> bytes:
+    """The attachment a publisher puts to name itself: ``{"sender": name}``."""
+    return json.dumps({"sender": name}).encode()
 
 
 class ZenohConfigError(ConfigError):
@@ -89,28 +144,36 @@ class GatewayZenoh:
     """The gateway's zenoh endpoints. Open with ``open``; ``close`` undeclares everything.
 
     Attributes:
-        obstacles: raw obstacle payloads (validated by the control loop).
+        obstacles: raw obstacle payloads (validated by the control loop), one queue per sender.
         liveliness: (token key, alive) changes of perception nodes.
-        commands: raw command payloads.
+        commands: raw command payloads with their sender (``Received``).
     """
 
     session: zenoh.Session
-    obstacles: Inbox[bytes] = field(default_factory=Inbox)
+    obstacles: FairInbox[bytes] = field(default_factory=FairInbox)
     liveliness: Inbox[tuple[str, bool]] = field(default_factory=Inbox)
-    commands: Inbox[bytes] = field(default_factory=Inbox)
+    commands: Inbox[Received] = field(default_factory=lambda: Inbox(maxsize=64))
     _decls: list = field(default_factory=list)
     _status_pub: zenoh.Publisher | None = None
+
+    def _on_obstacle(self, sample: Any) -> None:
+        if len(sample.payload) > MAX_PAYLOAD_BYTES:
+            self.obstacles.reject("oversize")  # refused before anything is copied
+            return
+        self.obstacles.put(sample.payload.to_bytes(), sender_of(sample))
+
+    def _on_command(self, sample: Any) -> None:
+        if len(sample.payload) > MAX_COMMAND_BYTES:
+            self.commands.reject("oversize")
+            return
+        self.commands.put(Received(sample.payload.to_bytes(), sender_of(sample)))
 
     @classmethod
     def open(cls, config: zenoh.Config) -> GatewayZenoh:
         self = cls(zenoh.open(config))
         s = self.session
-        self._decls.append(
-            s.declare_subscriber(KEY_OBSTACLES, lambda sample: self.obstacles.put(sample.payload.to_bytes()))
-        )
-        self._decls.append(
-            s.declare_subscriber(KEY_COMMAND, lambda sample: self.commands.put(sample.payload.to_bytes()))
-        )
+        self._decls.append(s.declare_subscriber(KEY_OBSTACLES, self._on_obstacle))
+        self._decls.append(s.declare_subscriber(KEY_COMMAND, self._on_command))
         self._decls.append(
             s.liveliness().declare_subscriber(
                 KEY_PERCEPTION_ALIVE + "/**",

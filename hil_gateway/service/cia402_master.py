@@ -7,10 +7,15 @@ operation" then shutdown, and a fault is reset by a rising edge of controlword b
 modes the controlword travels in the node's RPDO, so the master only decides, per cycle, which controlword
 each node's RPDO carries. NMT (CiA 301): "start remote node" (broadcast) until every heartbeat reports
 OPERATIONAL.
+
+Within one period (from one controlword decision of a node to the next) the master keeps the worst state
+any statusword of that node reported (FAULT over not enabled over OPERATION ENABLED): a second producer of
+the node's TPDO (a spoofer, or a late frame) cannot mask a FAULT the real node reported in the same cycle.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -36,10 +41,18 @@ class NodeTrack:
     statusword: int | None = None
     nmt_state: int | None = None
     fault_reset_phase: int = 0  # 0 idle, 1 sending bit7 low, 2 sending bit7 high
+    period_rank: int | None = None  # rank (state_rank) of the worst statusword since the last decision
 
     @property
     def state(self) -> Cia402State:
         return state_from_statusword(self.statusword)
+
+
+def state_rank(state: Cia402State) -> int:
+    """How bad a reported state is: 2 faulted, 1 not enabled (or unknown), 0 OPERATION ENABLED."""
+    if state in FAULT_STATES:
+        return 2
+    return 0 if state is Cia402State.OPERATION_ENABLED else 1
 
 
 @dataclass
@@ -48,11 +61,13 @@ class Cia402Master:
 
     Attributes:
         nmt_retry_s: NMT start is re-sent at most this often while a node is not operational, s.
+        masked: node -> statuswords ignored because a worse one of the same period was kept.
     """
 
     nodes: dict[str, NodeTrack] = field(default_factory=dict)
     nmt_retry_s: float = 0.5
     want_enabled: bool = True
+    masked: Counter = field(default_factory=Counter)
     _last_nmt_s: float | None = None
 
     @classmethod
@@ -61,7 +76,14 @@ class Cia402Master:
         return cls({n: NodeTrack(n, i) for n, i in nodes}, nmt_retry_s=nmt_retry_s)
 
     def on_statusword(self, name: str, statusword: int) -> None:
-        self.nodes[name].statusword = int(statusword)
+        """A statusword of node ``name``; within one period the worst one reported is kept (module doc)."""
+        n = self.nodes[name]
+        rank = state_rank(state_from_statusword(int(statusword)))
+        if n.period_rank is not None and rank < n.period_rank:
+            self.masked[name] += 1
+            return
+        n.statusword = int(statusword)
+        n.period_rank = rank
 
     def on_heartbeat(self, name: str, nmt_state: int) -> None:
         self.nodes[name].nmt_state = int(nmt_state)
@@ -86,6 +108,7 @@ class Cia402Master:
         """The controlword node ``name``'s RPDO carries this cycle (advances the fault-reset edge)."""
         n = self.nodes[name]
         st = n.state
+        n.period_rank = None  # the decision of this period is taken: a new period of statuswords begins
         if n.fault_reset_phase == 1:  # bit 7 low first, so that the next cycle is a rising edge
             n.fault_reset_phase = 2
             return Controlword.DISABLE_VOLTAGE

@@ -13,6 +13,7 @@ from typing import Any
 from hil_gateway.errors import ConfigError
 from hil_gateway.perception.obstacles import PerceptionConfig
 from hil_gateway.resources import data_path
+from hil_gateway.service.can_monitor import CanMonitorConfig
 from hil_gateway.service.supervisor import SupervisorConfig
 from hil_gateway.tomlconf import Checks, Table, read_toml
 
@@ -52,6 +53,8 @@ class ServiceConfig:
         timeouts: per-stream staleness limits.
         supervisor: start-up timeout and resume window.
         perception: acceptance and hold time of obstacle events.
+        can_monitor: reactions to duplicate producers, foreign NMT / master frames, EMCY frames
+            (``[service.can_monitor]``, service.can_monitor).
         perception_required: "behaviour" (a safe stop when perception is lost while a behaviour other than
             plain tracking is active), "always", or "never".
         brake_gain_nm_per_radps: controlled stop: u_i = -gain * w_i while stopping (0: plain zero torque).
@@ -78,6 +81,7 @@ class ServiceConfig:
     timeouts: StreamTimeouts = field(default_factory=StreamTimeouts)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    can_monitor: CanMonitorConfig = field(default_factory=CanMonitorConfig)
     perception_required: str = "behaviour"
     brake_gain_nm_per_radps: float = 0.1
     brake_torque_max_nm: float = 1.5
@@ -112,7 +116,12 @@ class ServiceConfig:
         return p if p.is_absolute() or base_dir is None else base_dir / p
 
 
-NESTED = {"timeouts": StreamTimeouts, "supervisor": SupervisorConfig, "perception": PerceptionConfig}
+NESTED = {
+    "timeouts": StreamTimeouts,
+    "supervisor": SupervisorConfig,
+    "perception": PerceptionConfig,
+    "can_monitor": CanMonitorConfig,
+}
 
 
 def service_config_from_dict(

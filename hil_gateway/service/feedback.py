@@ -22,6 +22,7 @@ from hil_gateway.estimation.estimator import InsSample, StateEstimator
 from hil_gateway.estimation.gnss_clock import GnssClock
 from hil_gateway.estimation.kalman import KalmanConfig, KalmanEstimator
 from hil_gateway.model.stewart import LegGeometry, LegPose, leg_fk
+from hil_gateway.service.can_monitor import CanMonitor
 from hil_gateway.service.cia402_master import Cia402Master
 from hil_gateway.service.record import CycleState
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
@@ -34,9 +35,6 @@ def stream_names(n_legs: int = 4, n_cyl: int = 6) -> list[str]:
     names = [f"drive{i}.{k}" for i in range(1, 5) for k in ("status", "motion")]
     names += [f"leg{leg}.cyl{c}" for leg in range(1, n_legs + 1) for c in range(1, n_cyl + 1)]
     return [*names, "ins"]
-
-
-EMCY_KEPT = 256  # newest EMCY frames kept in full; every one is counted per (device, code)
 
 
 def make_estimator(
@@ -100,9 +98,10 @@ class Feedback:
         expected: streams awaited after each SYNC (those that answered the previous one).
         cyl_pos_m: (4, 6) cylinder positions, m (nan until reported).
         leg_poses: the legs' poses from ``leg_fk`` (None until all six positions are known).
-        emcy: (cycle clock s, device, error code) of the newest EMCY frames (a ring of EMCY_KEPT).
-        emcy_counts: (device, error code) -> EMCY frames received.
-        errors: leg_fk failures (``errors["leg_fk"]``).
+        monitor: the CAN monitor every decoded frame passes (service.can_monitor): duplicate producers,
+            foreign NMT / master frames, EMCY frames (``emcy``, ``emcy_counts`` are its ring and counts).
+        errors: leg_fk failures (``errors["leg_fk"]``) and frames whose handling failed
+            (``errors["apply:<frame kind>"]``: the frame is dropped, the loop goes on).
     """
 
     def __init__(
@@ -114,8 +113,10 @@ class Feedback:
         timeouts: Any,
         ins_every_cycle: bool,
         ins_latency_s: float = 0.0,
+        monitor: CanMonitor | None = None,
     ) -> None:
         self.codec = codec
+        self.monitor = monitor if monitor is not None else CanMonitor()
         self.master = master
         self.estimator = estimator
         self.geoms = geoms
@@ -131,12 +132,24 @@ class Feedback:
         self.expected: set[str] = set()
         self.cyl_pos_m = np.full((4, 6), np.nan)
         self.leg_poses: list[LegPose | None] = [None] * 4
-        self.emcy: deque[tuple[float, str, int]] = deque(maxlen=EMCY_KEPT)
-        self.emcy_counts: Counter = Counter()
         self.gnss_clock = GnssClock(latency_floor_s=ins_latency_s)
         self.errors: Counter = Counter()
 
+    @property
+    def emcy(self) -> deque:
+        """(cycle clock s, device, error code) of the newest EMCY frames (can_monitor.EMCY_KEPT)."""
+        return self.monitor.emcy
+
+    @property
+    def emcy_counts(self) -> Counter:
+        """(device, error code) -> EMCY frames received."""
+        return self.monitor.emcy_counts
+
     # ---- per cycle --------------------------------------------------------------------------------
+    def start_period(self) -> None:
+        """A control period begins (before its SYNC): the monitor's per-period counts restart."""
+        self.monitor.start_period()
+
     def collect(self, buses: BusSet, state: CycleState, now_s: float, lockstep: bool, wait_s: float) -> None:
         """Read frames until every expected stream answered this SYNC or ``wait_s`` passed.
 
@@ -166,11 +179,23 @@ class Feedback:
 
     # ---- frames -----------------------------------------------------------------------------------
     def apply(self, bus_name: str, msg: can.Message, now_s: float) -> bool:
-        """Decode one frame and feed it to the master / estimator; True if it was feedback we use."""
+        """Decode one frame and feed it to the monitor, master, estimator; True if it was feedback we use.
+
+        Total: the codec never raises, and any failure in handling the decoded frame is counted
+        (``errors["apply:<kind>"]``) and the frame dropped.
+        """
         dec = self.codec.decode(msg, bus_name)
         if dec is None:
             return False
+        try:
+            return self._apply(dec, now_s)
+        except Exception:  # noqa: BLE001 - one frame must never stop the loop
+            self.errors[f"apply:{dec.kind}"] += 1
+            return False
+
+    def _apply(self, dec: Any, now_s: float) -> bool:
         kind, dev, sig = dec.kind, dec.device, dec.signals
+        self.monitor.on_frame(kind, dev, sig, now_s)
         stream: str | None = None
         if kind == "drive_status":
             self.master.on_statusword(dev, int(sig["statusword"]))
@@ -189,9 +214,6 @@ class Feedback:
         elif kind == "heartbeat":
             if dev in self.master.nodes:
                 self.master.on_heartbeat(dev, int(sig["state"]))
-        elif kind == "emcy":
-            self.emcy.append((now_s, dev, int(sig["error_code"])))
-            self.emcy_counts[(dev, int(sig["error_code"]))] += 1
         if stream is None:
             return False
         self.last_rx_s[stream] = now_s

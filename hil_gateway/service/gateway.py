@@ -32,6 +32,7 @@ from hil_gateway.control.types import ControlCommand, LegState
 from hil_gateway.model.stewart import leg_geometries
 from hil_gateway.perception.obstacles import ObstacleTable
 from hil_gateway.perception.zenoh_link import GatewayZenoh
+from hil_gateway.service.can_monitor import CanMonitor
 from hil_gateway.service.cia402_master import Cia402Master
 from hil_gateway.service.commands import CommandSender, status_frame_fields
 from hil_gateway.service.config import ServiceConfig
@@ -107,7 +108,14 @@ class Gateway:
         geoms = leg_geometries(params)
         ins_every_cycle = can_cfg.ins.inspvacmp_rate_hz * self.period_s >= 0.999
         self.feedback = Feedback(
-            codec, self.master, self.estimator, geoms, cfg.timeouts, ins_every_cycle, cfg.ins_latency_s
+            codec,
+            self.master,
+            self.estimator,
+            geoms,
+            cfg.timeouts,
+            ins_every_cycle,
+            cfg.ins_latency_s,
+            CanMonitor(cfg.can_monitor),
         )
         self.commands = CommandSender(codec, can_cfg, self.master, buses, geoms, d0)
         self.mission = MissionClock(self.period_s, controller, scenario.path)
@@ -160,17 +168,21 @@ class Gateway:
         """Hand over what zenoh's threads received: obstacles, liveliness changes, commands."""
         if self.resume_requested:
             self.resume_requested = False
-            self.apply_command("resume")
-        for cmd in self.intake.poll(tick):
-            self.apply_command(cmd)
+            self.apply_command("resume", "signal:SIGUSR1")
+        for cmd, sender in self.intake.poll(tick):
+            self.apply_command(cmd, sender)
 
-    def apply_command(self, cmd: str) -> None:
-        """'resume' (also SIGUSR1) or 'stop'."""
+    def apply_command(self, cmd: str, sender: str = "local") -> None:
+        """'resume' (also SIGUSR1) or 'stop' ("bad": a message that was none), logged with its sender and
+        outcome (intake.CommandLog)."""
+        outcome = "rejected"
         if cmd == "resume":
-            self.supervisor.request_resume(self._now_s)
+            outcome = "accepted" if self.supervisor.request_resume(self._now_s) else "refused"
             self.master.request_fault_reset()
         elif cmd == "stop":
             self.supervisor.request_stop()
+            outcome = "done"
+        self.intake.command_log.add(self._now_s, sender, cmd, outcome)
 
     # ---- 5. safe-stop rules -----------------------------------------------------------------------
     def supervise(self) -> Mode:
@@ -192,6 +204,7 @@ class Gateway:
             perception_ok=self.obstacles.perception_ok,
             perception_needed=needed,
             motion=motion,
+            bus_causes=self.feedback.monitor.causes(now),
         )
         if self.shutdown_requested:
             self.supervisor.shutdown(now)
@@ -256,6 +269,10 @@ class Gateway:
             frame_errors=self.codec.errors,
             obstacles=self.obstacles,
             master=self.master,
+            can_monitor=self.feedback.monitor.summary(),
+            inbox_drops=self.intake.inbox_drops(),
+            commands=self.intake.command_log.summary(),
+            handling_errors=self.handling_errors(),
         )
 
     def robot_s_m(self) -> float | None:
@@ -274,6 +291,7 @@ class Gateway:
         self._now_s, self._tick = tick.t_s, tick
         self._cycles += 1
         state = CycleState(tick)
+        self.feedback.start_period()
         self.send_sync(tick.t_s)
         self.collect(state)
         self.feedback.update_leg_poses()
@@ -313,6 +331,17 @@ class Gateway:
     def disabled(self) -> bool:
         """After shutdown: every node left OPERATION ENABLED."""
         return not self.master.want_enabled and self.master.all_disabled
+
+    def handling_errors(self) -> dict[str, int]:
+        """Failures counted and survived, per reason: frame handling, leg kinematics, bus send/receive,
+        encoder refusals, bad commands."""
+        parts = (
+            self.feedback.errors,
+            self.commands.errors,
+            getattr(self.buses, "errors", {}),
+            self.intake.errors,
+        )
+        return {k: int(v) for part in parts for k, v in part.items()}
 
     def frame_errors(self) -> int:
         """Total frames the codec dropped, plus encoder refusals."""

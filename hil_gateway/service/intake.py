@@ -1,19 +1,21 @@
 """What zenoh's threads handed over, taken in once per cycle (step 4 of the gateway cycle, docs/service.md).
 
 Obstacle events go through the ``ObstacleTable`` (schema-v1 validation, freshness against the perception
-clock); the ones it accepted or rejected since the last cycle record are kept for that record.
-Liveliness changes go to the table; operator commands are parsed (a bad one is counted and dropped).
+clock, rate limit per id); at most ``max_events_per_cycle`` are taken per cycle, in turn per sender. The
+ones accepted or rejected since the last cycle record are kept for that record. Liveliness changes go to
+the table; operator commands are parsed (a bad one is counted and dropped) and every command, good or
+bad, is logged with its sender (``CommandLog``: a ring of the newest, a count per sender).
 """
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
 
 from hil_gateway.control.types import ControlCommand
 from hil_gateway.perception.obstacles import ObstacleTable
-from hil_gateway.perception.zenoh_link import parse_command
+from hil_gateway.perception.zenoh_link import ANONYMOUS, Received, parse_command
 from hil_gateway.service.record import AcceptedObstacle
 from hil_gateway.service.scheduler import CycleTick
 from hil_gateway.service.supervisor import Mode
@@ -29,6 +31,35 @@ def perception_needed(required: str, last_command: ControlCommand | None, mode: 
     return cmd is not None and cmd.behaviour not in ("track", "") and mode is Mode.RUNNING
 
 
+COMMANDS_KEPT = 64  # newest commands kept in the log
+MAX_SENDERS = 64  # distinct senders counted; further ones are counted under "other"
+
+
+class CommandLog:
+    """Every operator command with its sender: a ring of the newest and a bounded count per sender.
+
+    Attributes:
+        entries: (service clock s, sender, command or "bad", outcome) of the newest COMMANDS_KEPT.
+        by_sender: sender -> commands (good and bad).
+    """
+
+    def __init__(self) -> None:
+        self.entries: deque[tuple[float, str, str, str]] = deque(maxlen=COMMANDS_KEPT)
+        self.by_sender: Counter = Counter()
+
+    def add(self, t_s: float, sender: str, command: str, outcome: str) -> None:
+        key = sender if sender in self.by_sender or len(self.by_sender) < MAX_SENDERS else "other"
+        self.by_sender[key] += 1
+        self.entries.append((float(t_s), sender, command, outcome))
+
+    def summary(self, latest: int = 8) -> dict[str, Any]:
+        """For the status message: count per sender, the newest few entries."""
+        return {
+            "by_sender": dict(self.by_sender),
+            "latest": [list(e) for e in list(self.entries)[-latest:]],
+        }
+
+
 class ZenohIntake:
     """The zenoh inboxes -> the obstacle table and the operator's commands.
 
@@ -41,6 +72,7 @@ class ZenohIntake:
     Attributes:
         now_s: the perception clock at the latest poll, s.
         errors: ``bad_command`` count.
+        command_log: every command with its sender (the gateway adds the outcome of the good ones).
     """
 
     def __init__(
@@ -51,6 +83,7 @@ class ZenohIntake:
         self.perception_clock = perception_clock
         self.now_s = 0.0
         self.errors: Counter = Counter()
+        self.command_log = CommandLog()
         self._accepted: list[AcceptedObstacle] = []
         self._rejects: list[str] = []
         obstacles.on_accept = self._on_accept
@@ -58,23 +91,35 @@ class ZenohIntake:
     def _on_accept(self, event: ObstacleEvent, clock_s: float) -> None:
         self._accepted.append(AcceptedObstacle(event, clock_s))
 
-    def poll(self, tick: CycleTick) -> list[str]:
-        """Take in everything that arrived; returns the valid operator commands, in order."""
+    def poll(self, tick: CycleTick) -> list[tuple[str, str]]:
+        """Take in what arrived (obstacles: at most ``max_events_per_cycle``); returns the operator
+        commands as (command, sender) in order of arrival, command "bad" for a message that is none
+        (counted here; the gateway logs each with its outcome)."""
         z = self.link
         if z is None:
             return []
-        for key, alive in z.liveliness.drain():
+        for key, alive in z.liveliness.drain(MAX_SENDERS):
             self.obstacles.liveliness(key, alive)
         self.now_s = self.perception_clock(tick)
-        rejected = self.obstacles.ingest(z.obstacles.drain(), self.now_s)
+        batch = z.obstacles.drain(self.obstacles.config.max_events_per_cycle)
+        rejected = self.obstacles.ingest(batch, self.now_s)
         self._rejects.extend(r.reason for r in rejected)
         commands = []
-        for payload in z.commands.drain():
+        for item in z.commands.drain(COMMANDS_KEPT):
+            payload, sender = (item.payload, item.sender) if isinstance(item, Received) else (item, ANONYMOUS)
             try:
-                commands.append(parse_command(payload))
+                commands.append((parse_command(payload), sender))
             except ValueError:
                 self.errors["bad_command"] += 1
+                commands.append(("bad", sender))
         return commands
+
+    def inbox_drops(self) -> dict[str, dict[str, int]]:
+        """Inbox -> reason -> messages not stored (full, oversize), for the status."""
+        z = self.link
+        if z is None:
+            return {}
+        return {name: dict(getattr(z, name).rejected) for name in ("obstacles", "commands", "liveliness")}
 
     def take_obstacle_news(self) -> tuple[list[AcceptedObstacle], list[str]]:
         """Events accepted and rejection reasons since the previous call (for the cycle record)."""

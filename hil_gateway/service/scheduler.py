@@ -9,6 +9,7 @@ Lockstep: the clock is the cycle index times the period; nothing sleeps.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -32,23 +33,44 @@ class CycleTick:
     deadline_misses: int = 0
 
 
+JITTER_KEPT = 1 << 16  # cycles whose lateness and busy time are kept (about 22 min at 50 Hz)
+
+
+def _ring() -> deque[float]:
+    return deque(maxlen=JITTER_KEPT)
+
+
 @dataclass
 class JitterStats:
-    """Start-time lateness of every cycle and the time each cycle took, s."""
+    """Start-time lateness and busy time of the newest JITTER_KEPT cycles (a ring), s, and the largest of
+    every cycle since the start (a service that runs for days keeps a bounded record)."""
 
-    late_s: list[float] = field(default_factory=list)
-    busy_s: list[float] = field(default_factory=list)
+    late_s: deque[float] = field(default_factory=_ring)
+    busy_s: deque[float] = field(default_factory=_ring)
+    max_late_s: float = 0.0
+    max_busy_s: float = 0.0
+
+    def add_late(self, late_s: float) -> None:
+        self.late_s.append(late_s)
+        self.max_late_s = max(self.max_late_s, late_s)
+
+    def add_busy(self, busy_s: float) -> None:
+        self.busy_s.append(busy_s)
+        self.max_busy_s = max(self.max_busy_s, busy_s)
 
     def summary(self) -> dict[str, float]:
-        """p50/p99/max of lateness and busy time, in ms (user-facing numbers)."""
+        """p50/p99 (newest JITTER_KEPT cycles) and max (every cycle) of lateness and busy time, in ms."""
         out: dict[str, float] = {}
-        for name, values in (("late", self.late_s), ("busy", self.busy_s)):
+        for name, values, top in (
+            ("late", self.late_s, self.max_late_s),
+            ("busy", self.busy_s, self.max_busy_s),
+        ):
             a = np.asarray(values, dtype=float) * 1e3
             if a.size == 0:
                 continue
             out[f"{name}_ms_p50"] = float(np.percentile(a, 50))
             out[f"{name}_ms_p99"] = float(np.percentile(a, 99))
-            out[f"{name}_ms_max"] = float(a.max())
+            out[f"{name}_ms_max"] = float(max(a.max(), top * 1e3))
         return out
 
 
@@ -82,7 +104,7 @@ class RealtimeScheduler:
         """Sleep until the next cycle's deadline and return it (the first call starts the clock)."""
         now = self.clock()
         if self._cycle_start is not None:
-            self.stats.busy_s.append(now - self._cycle_start)
+            self.stats.add_busy(now - self._cycle_start)
         if self._t0 is None:
             self._t0 = now
             self._k = 0
@@ -102,7 +124,7 @@ class RealtimeScheduler:
         late = max(0.0, now - deadline)
         if late > self.miss_threshold_s:
             self.deadline_misses += 1
-        self.stats.late_s.append(late)
+        self.stats.add_late(late)
         self._cycle_start = now
         return CycleTick(self._k, deadline - self._t0, late, self.deadline_misses)
 
@@ -122,7 +144,7 @@ class LockstepScheduler:
     def wait_next(self) -> CycleTick:
         now = self.clock()
         if self._cycle_start is not None:
-            self.stats.busy_s.append(now - self._cycle_start)
+            self.stats.add_busy(now - self._cycle_start)
         self._cycle_start = now
         self._k += 1
         return CycleTick(self._k, self._k * self.period_s, 0.0)

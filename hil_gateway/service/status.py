@@ -47,6 +47,10 @@ def status_message(
     frame_errors: dict[str, Any],
     obstacles: ObstacleTable,
     master: Cia402Master,
+    can_monitor: dict[str, Any] | None = None,
+    inbox_drops: dict[str, dict[str, int]] | None = None,
+    commands: dict[str, Any] | None = None,
+    handling_errors: dict[str, int] | None = None,
 ) -> dict:
     """The status message (schema version 1).
 
@@ -54,7 +58,9 @@ def status_message(
         t_s: service clock, s. mission_t_s: mission time, s. stamp_clock_s: the obstacle stamp clock at
         the latest poll, s. s_m: robot arc length, m (None before the first INS frame). cycle: cycles run.
         command: the latest controller command (None before the first). frame_errors: codec drops per
-        reason.
+        reason. can_monitor: ``CanMonitor.summary()``. inbox_drops: zenoh inbox -> reason -> messages not
+        stored. commands: ``CommandLog.summary()``. handling_errors: frames / messages whose handling
+        failed (counted, dropped), per reason, with the bus errors.
     """
     err = command.tracking_error if command is not None else np.full(3, np.nan)
     return {
@@ -81,7 +87,13 @@ def status_message(
         "frame_errors": dict(frame_errors),
         "obstacle_rejects": dict(obstacles.rejected),
         "obstacles_accepted": obstacles.accepted,
+        "obstacles_rate_limited": obstacles.rate_limited,
         "perception_alive": obstacles.perception_alive,
+        "inbox_dropped": dict(inbox_drops or {}),
         "nodes_enabled": master.all_enabled,
         "faulted_nodes": master.faulted,
+        "statuswords_masked": dict(master.masked),
+        "can_monitor": dict(can_monitor or {}),
+        "commands": dict(commands or {}),
+        "handling_errors": dict(handling_errors or {}),
     }

@@ -4,7 +4,9 @@ Modes:
     starting   nodes are being enabled / feedback streams have not all arrived yet; zero torque.
     running    every node enabled, every stream fresh, perception healthy where needed: MPC in command.
     safe_stop  a cause appeared (stale stream, node fault, perception lost while a behaviour needs it,
-               operator stop, start-up timeout, or, while running, a motion cause: tracking error, lag
+               operator stop, start-up timeout, a CAN monitor cause (service.can_monitor: a second
+               producer of a TPDO, a foreign NMT or master frame, EMCY where so configured), or, while
+               running, a motion cause: tracking error, lag
                behind the reference, sustained slip, a diverging or infeasible plan, an implausible
                state estimate): zero torque or a controlled stop, cylinders held.
                Latched: it returns to running only when every cause is gone AND a resume was requested
@@ -97,6 +99,8 @@ class Observation:
         faulted_nodes: names of nodes in FAULT (or fault reaction active).
         perception_ok: perception's liveliness token is present and it is not sending garbage.
         perception_needed: the active behaviour depends on perception (widen, raise, ...).
+        motion: how the robot moves under the MPC (None: not running or not known).
+        bus_causes: the CAN monitor's safe-stop causes (``can:<kind>:<what>``, service.can_monitor).
     """
 
     now_s: float
@@ -107,6 +111,7 @@ class Observation:
     perception_ok: bool = True
     perception_needed: bool = False
     motion: MotionObservation | None = None
+    bus_causes: Sequence[str] = ()
 
 
 @dataclass(frozen=True)
@@ -160,6 +165,7 @@ def active_causes(obs: Observation) -> list[str]:
     causes += [f"fault:{n}" for n in obs.faulted_nodes]
     if obs.perception_needed and not obs.perception_ok:
         causes.append("perception_lost")
+    causes += list(obs.bus_causes)
     return causes
 
 

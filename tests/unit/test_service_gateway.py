@@ -21,6 +21,7 @@ from hil_gateway.control.types import ControlCommand
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.perception.obstacles import Inbox
 from hil_gateway.perception.schema import encode_obstacle_event
+from hil_gateway.perception.zenoh_link import Received
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.gateway import Gateway
 from hil_gateway.service.record import AcceptedObstacle
@@ -56,6 +57,7 @@ class FakePlant:
         self.pose = scenario.initial_state[:3]
         self.ins_alive = True
         self.silent_drive: int | None = None
+        self.after_sync: list = []  # extra senders run after each answer (spoofers, foreign masters)
         self.t = 0.0
 
     def pump(self):
@@ -81,6 +83,8 @@ class FakePlant:
         elif dec.kind == "sync" and bus_name == self.cfg.drives.bus:
             self.t += self.cfg.control_period_s
             self.answer_sync()
+            for extra in self.after_sync:
+                extra()
 
     def answer_sync(self):
         c, cfg = self.codec, self.cfg
@@ -329,3 +333,105 @@ def test_each_cycle_hands_one_filled_record_to_every_hook():
     assert records[0].deadline_misses == 0 and gw.status()["deadline_misses"] == 2
     assert zenoh.statuses and zenoh.statuses[-1]["cycle"] <= 18
     assert gw.last_record is records[-1] and gw.mode is Mode.RUNNING
+
+
+# ---- CAN monitoring and per-frame guards ---------------------------------------------------------------
+def test_a_second_producer_of_a_drive_tpdo_is_counted_and_stops_the_robot(rig):
+    gw, plant, ctrl, sched = rig
+    _run(gw, sched, 15)
+    node = plant.codec.drive_node(2)
+    sw = plant.sm[node].statusword()
+    spoof = plant.codec.encode_drive_status(node, sw, 0.0)
+    plant.after_sync.append(lambda: plant.buses[plant.cfg.drives.bus].send(spoof))
+    modes = _run(gw, sched, 5)
+    limit = gw.cfg.can_monitor.duplicate_limit
+    assert modes[limit - 2] is Mode.RUNNING and modes[limit - 1] is Mode.SAFE_STOP  # the limit-th period
+    assert gw.supervisor.stop_reasons == ["can:duplicate_producer:drive2.status"]
+    st = gw.status()["can_monitor"]
+    assert st["duplicate_producer"] == {"drive2.status": 5} and st["foreign_nmt"] == 0
+    plant.after_sync.clear()  # the spoofer is gone: the cause leaves once its window passed, resume works
+    _run(gw, sched, int(gw.cfg.can_monitor.duplicate_window_s / gw.period_s) + 1)
+    gw.apply_command("resume")
+    assert _run(gw, sched, 2)[-1] is Mode.RUNNING
+
+
+def test_a_fault_statusword_is_not_masked_by_a_good_one_in_the_same_cycle(rig):
+    gw, plant, ctrl, sched = rig
+    _run(gw, sched, 15)
+    node = plant.codec.drive_node(1)
+    good = plant.codec.encode_drive_status(node, plant.sm[node].statusword(), 0.0)
+    plant.sm[node].raise_fault(0x2310)  # the real drive reports FAULT; a spoofer follows with "enabled"
+    plant.after_sync.append(lambda: plant.buses[plant.cfg.drives.bus].send(good))
+    modes = _run(gw, sched, 1)
+    assert modes[-1] is Mode.SAFE_STOP and "fault:drive1" in gw.supervisor.stop_reasons
+    assert gw.master.masked["drive1"] == 1
+
+
+def test_a_foreign_nmt_command_is_counted_and_stops_the_robot(rig):
+    gw, plant, ctrl, sched = rig
+    _run(gw, sched, 15)
+    nmt = plant.codec.encode_nmt("stop", plant.codec.drive_node(3))
+    plant.buses[plant.cfg.drives.bus].send(nmt)
+    modes = _run(gw, sched, 1)
+    assert modes[-1] is Mode.SAFE_STOP and "can:foreign_nmt" in gw.supervisor.stop_reasons
+    assert gw.status()["can_monitor"]["foreign_nmt"] == 1
+    assert gw.feedback.monitor.events[-1][1:] == ("foreign_nmt", "cmd2:node3")
+
+
+def test_emcy_frames_are_counted_per_node_and_code_without_a_stop_by_default(rig):
+    gw, plant, ctrl, sched = rig
+    _run(gw, sched, 15)
+    bus = plant.buses[plant.cfg.drives.bus]
+    for _ in range(3):
+        bus.send(plant.codec.encode_emcy(plant.codec.drive_node(4), 0x4310, 0x09))
+    bus.send(plant.codec.encode_emcy(plant.codec.drive_node(4), 0x0000, 0x00))
+    assert _run(gw, sched, 2)[-1] is Mode.RUNNING
+    emcy = gw.status()["can_monitor"]["emcy"]
+    assert emcy["frames"] == 3 and emcy["resets"] == 1 and emcy["by_node"] == {"drive4": 3}
+    assert emcy["latest"][-1][1:] == ["drive4", "0x0000"]
+    assert gw.feedback.emcy_counts[("drive4", 0x4310)] == 3
+
+
+def test_a_failure_applying_one_frame_is_counted_and_the_loop_goes_on(rig):
+    gw, plant, ctrl, sched = rig
+    _run(gw, sched, 15)
+
+    def broken(sample):
+        raise RuntimeError("estimator bug")
+
+    gw.estimator.on_ins = broken
+    modes = _run(gw, sched, 8)
+    # one INSPVACMP per cycle; once the INS is no longer awaited the last one may be read a cycle later
+    failed = gw.feedback.errors["apply:ins_pva"]
+    assert failed >= 7 and gw.handling_errors()["apply:ins_pva"] == failed
+    assert Mode.SAFE_STOP in modes and "stale:ins" in gw.supervisor.stop_reasons  # the INS counts as lost
+
+
+def test_every_command_is_logged_with_its_sender_and_inbox_drops_are_published():
+    zenoh = FakeZenoh()
+    zenoh.obstacles = Inbox(maxsize=2)
+    (gw, plant, ctrl, sched), close = _rig(zenoh_link=zenoh)
+    try:
+        _run(gw, sched, 15)
+        zenoh.commands.put(Received(b'{"command": "resume"}', "operator.bitnaza"))  # while running: refused
+        zenoh.commands.put(Received(b"[[[", "intruder"))
+        zenoh.commands.put(Received(b'{"command": "stop"}', "operator.bitnaza"))
+        for _ in range(5):
+            zenoh.obstacles.put(b"{}")
+        zenoh.obstacles.reject("oversize")
+        modes = _run(gw, sched, 2)
+        zenoh.commands.put(Received(b'{"command": "resume"}', "operator.bitnaza"))
+        modes += _run(gw, sched, 2)
+        st = gw.status()
+    finally:
+        close()
+    assert Mode.SAFE_STOP in modes and modes[-1] is Mode.RUNNING
+    assert st["commands"]["by_sender"] == {"operator.bitnaza": 3, "intruder": 1}
+    outcomes = [(sender, cmd, outcome) for _, sender, cmd, outcome in st["commands"]["latest"]]
+    assert outcomes == [
+        ("operator.bitnaza", "resume", "refused"),
+        ("intruder", "bad", "rejected"),
+        ("operator.bitnaza", "stop", "done"),
+        ("operator.bitnaza", "resume", "accepted"),
+    ]
+    assert st["inbox_dropped"]["obstacles"] == {"full": 3, "oversize": 1}

@@ -18,6 +18,8 @@ from hil_gateway.perception.zenoh_link import (
     ZenohConfigError,
     load_config,
     parse_command,
+    sender_attachment,
+    sender_label,
 )
 
 
@@ -77,7 +79,8 @@ def test_obstacles_commands_liveliness_and_status(pair):
     assert _wait(
         lambda: obst.extend(gw.obstacles.drain()) or cmds.extend(gw.commands.drain()) or (obst and cmds)
     )
-    assert obst == [b'{"schema_version": 1}'] and parse_command(cmds[0]) == "resume"
+    assert obst == [b'{"schema_version": 1}'] and parse_command(cmds[0].payload) == "resume"
+    assert cmds[0].sender == "anonymous"  # no attachment: the command still arrives, labelled so
     time.sleep(0.2)  # let the status subscription propagate before publishing
     gw.publish_status({"mode": "running", "gamma": 1})
     assert _wait(lambda: statuses)
@@ -93,3 +96,37 @@ def test_obstacles_commands_liveliness_and_status(pair):
 def test_bad_commands_are_rejected(payload):
     with pytest.raises(ValueError):
         parse_command(payload)
+
+
+def test_commands_carry_their_sender_and_oversize_payloads_are_counted_unstored(pair):
+    gw, other = pair
+    time.sleep(0.3)  # let the gateway's subscriptions reach the other session
+    other.put(KEY_COMMAND, b'{"command": "stop"}', attachment=sender_attachment("operator.console-1"))
+    pub = other.declare_publisher(KEY_COMMAND)
+    time.sleep(0.2)
+    pub.put(b'{"command": "resume"}', attachment=b"operator2", source_info=zenoh.SourceInfo(pub.id, 1))
+    other.put(KEY_COMMAND, b"x" * 5000)  # over MAX_COMMAND_BYTES
+    other.put(KEY_OBSTACLES, b"y" * 100_000)  # over the obstacle cap
+    cmds: list = []
+    assert _wait(lambda: cmds.extend(gw.commands.drain()) or len(cmds) >= 2)
+    assert [c.sender for c in cmds] == ["operator.console-1", f"operator2@{str(other.zid())[:8]}"]
+    assert _wait(lambda: gw.commands.rejected["oversize"] == 1 and gw.obstacles.rejected["oversize"] == 1)
+    assert gw.obstacles.drain() == [] and gw.commands.drain() == []
+    pub.undeclare()
+
+
+@pytest.mark.parametrize(
+    ("attachment", "label"),
+    [
+        (None, "anonymous"),
+        (b'{"sender": "perception.bitnaza"}', "perception.bitnaza"),
+        (b"dashboard", "dashboard"),
+        (b'{"sender": 5}', "anonymous"),
+        (b'{"sender": "a b"}', "anonymous"),  # not a label: spaces
+        (b"\xff\xfe", "anonymous"),
+        (b"[" * 200, "anonymous"),
+        (b"x" * 300, "anonymous"),  # over MAX_ATTACHMENT_BYTES: not read
+    ],
+)
+def test_sender_labels_are_total_and_bounded(attachment, label):
+    assert sender_label(attachment) == label

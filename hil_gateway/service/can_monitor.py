@@ -1,0 +1,175 @@
+"""CAN monitoring: frames on the gateway's buses that no healthy robot produces (docs/service.md).
+
+Every decoded frame passes ``CanMonitor.on_frame``. What is watched, per kind:
+
+=====================  ===========================================================================
+kind                   what
+=====================  ===========================================================================
+``duplicate_producer`` two or more frames of the same TPDO (drive status / motion, cylinder status)
+                       in one control period: a second node (or a spoofer) produces that COB-ID
+``foreign_nmt``        an NMT command frame: the gateway is the only NMT master, and it never
+                       receives its own frames
+``foreign_master``     SYNC, drive / cylinder RPDOs or the GATEWAY_STATUS frame from someone else
+``emcy``               an EMCY frame (code and node counted; code 0x0000 "error reset" is counted
+                       apart and is never a cause)
+=====================  ===========================================================================
+
+Each kind is counted and published in the status; its reaction (``[service.can_monitor]``) is "count"
+(only that) or "safe_stop" (the kind becomes a safe-stop cause ``can:<kind>:<what>``: for an event, in
+the cycle that saw it; for duplicates, while a stream had a duplicate in ``duplicate_limit`` periods
+within ``duplicate_window_s``, so a single late frame is not taken for a second producer).
+Everything kept is bounded: rings of the newest events, counters with a bounded set of keys.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, deque
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+REACTIONS = ("count", "safe_stop")
+KINDS = ("duplicate_producer", "foreign_nmt", "foreign_master", "emcy")
+FOREIGN_MASTER_KINDS = ("sync", "drive_command", "cylinder_command", "gateway_status")
+MAX_KEYS = 512  # distinct (node, code) keys counted; beyond, EMCY frames are counted under (node, -1)
+KEPT = 64  # newest NMT / foreign-master / duplicate events kept in full
+EMCY_KEPT = 256  # newest EMCY frames kept in full; every one is counted per (device, code)
+
+
+def tpdo_stream(kind: str, device: str) -> str | None:
+    """The feedback stream a TPDO belongs to (service.feedback.stream_names), None for other frames."""
+    if kind == "drive_status":
+        return f"{device}.status"
+    if kind == "drive_motion":
+        return f"{device}.motion"
+    if kind == "cylinder_status":
+        return device
+    return None
+
+
+@dataclass(frozen=True)
+class CanMonitorConfig:
+    """``[service.can_monitor]``: the reaction per kind ("count" or "safe_stop") and the duplicate rule.
+
+    Attributes:
+        duplicate_producer, foreign_nmt, foreign_master, emcy: reaction to that kind (module docstring).
+            Defaults: safe_stop for the three that mean someone else drives or impersonates a node on
+            the bus, count for EMCY (a node's fault already stops the robot through its statusword).
+        duplicate_limit: periods with a duplicate of one stream, within ``duplicate_window_s``, that make
+            the duplicate_producer cause.
+        duplicate_window_s: the window of that rule, s.
+    """
+
+    duplicate_producer: str = "safe_stop"
+    foreign_nmt: str = "safe_stop"
+    foreign_master: str = "safe_stop"
+    emcy: str = "count"
+    duplicate_limit: int = 3
+    duplicate_window_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for kind in KINDS:
+            if getattr(self, kind) not in REACTIONS:
+                raise ValueError(
+                    f"can_monitor: {kind} must be one of {REACTIONS}, got {getattr(self, kind)!r}"
+                )
+        if not (isinstance(self.duplicate_limit, int) and self.duplicate_limit >= 1):
+            raise ValueError("can_monitor: duplicate_limit must be an integer >= 1")
+        if not (math.isfinite(self.duplicate_window_s) and self.duplicate_window_s > 0):
+            raise ValueError("can_monitor: duplicate_window_s must be > 0")
+
+
+@dataclass
+class CanMonitor:
+    """Counts what ``on_frame`` saw; ``causes`` gives the safe-stop causes of the current period.
+
+    Attributes:
+        duplicates: stream -> frames beyond the first in a period.
+        foreign_nmt: NMT frames received. foreign_master: frame kind -> frames from another master.
+        emcy: (cycle clock s, device, error code) of the newest EMCY frames (a ring).
+        emcy_counts: (device, error code) -> EMCY frames (code -1: keys beyond MAX_KEYS).
+        events: (cycle clock s, kind, what) of the newest NMT / foreign-master / duplicate events.
+    """
+
+    config: CanMonitorConfig = field(default_factory=CanMonitorConfig)
+    duplicates: Counter = field(default_factory=Counter)
+    foreign_nmt: int = 0
+    foreign_master: Counter = field(default_factory=Counter)
+    emcy: deque = field(default_factory=lambda: deque(maxlen=EMCY_KEPT))
+    emcy_counts: Counter = field(default_factory=Counter)
+    events: deque = field(default_factory=lambda: deque(maxlen=KEPT))
+    _period: Counter = field(default_factory=Counter)
+    _dup_periods: dict[str, deque] = field(default_factory=dict)
+    _now_causes: set[str] = field(default_factory=set)
+
+    def start_period(self) -> None:
+        """A new control period begins (before its SYNC): per-period counts and event causes restart."""
+        self._period.clear()
+        self._now_causes = set()
+
+    def _react(self, kind: str, cause: str) -> None:
+        if getattr(self.config, kind) == "safe_stop":
+            self._now_causes.add(cause)
+
+    def on_frame(self, kind: str, device: str, signals: dict[str, Any], now_s: float) -> None:
+        """One decoded frame (codec ``Decoded`` kind, device, signals) at cycle clock ``now_s``."""
+        stream = tpdo_stream(kind, device)
+        if stream is not None:
+            self._period[stream] += 1
+            if self._period[stream] >= 2:
+                self.duplicates[stream] += 1
+                if self._period[stream] == 2:  # the first duplicate of this period
+                    self._dup_periods.setdefault(stream, deque(maxlen=self.config.duplicate_limit)).append(
+                        now_s
+                    )
+                    self.events.append((now_s, "duplicate_producer", stream))
+        elif kind == "nmt":
+            self.foreign_nmt += 1
+            what = f"cmd{int(signals.get('command', -1))}:node{int(signals.get('target_node', -1))}"
+            self.events.append((now_s, "foreign_nmt", what))
+            self._react("foreign_nmt", "can:foreign_nmt")
+        elif kind in FOREIGN_MASTER_KINDS:
+            self.foreign_master[kind] += 1
+            self.events.append((now_s, "foreign_master", kind))
+            self._react("foreign_master", f"can:foreign_master:{kind}")
+        elif kind == "emcy":
+            code = int(signals.get("error_code", -1))
+            self.emcy.append((now_s, device, code))
+            key = (device, code)
+            if key not in self.emcy_counts and len(self.emcy_counts) >= MAX_KEYS:
+                key = (device, -1)
+            self.emcy_counts[key] += 1
+            if code != 0:
+                self._react("emcy", f"can:emcy:{device}")
+
+    def causes(self, now_s: float) -> list[str]:
+        """The safe-stop causes now (only kinds whose reaction is safe_stop)."""
+        out = set(self._now_causes)
+        if self.config.duplicate_producer == "safe_stop":
+            lim, win = self.config.duplicate_limit, self.config.duplicate_window_s
+            for stream, times in self._dup_periods.items():
+                if len(times) >= lim and now_s - times[0] <= win:
+                    out.add(f"can:duplicate_producer:{stream}")
+        return sorted(out)
+
+    def summary(self) -> dict[str, Any]:
+        """Counts for the status message (bounded: per stream, per frame kind, per node)."""
+        by_node: Counter = Counter()
+        for (dev, code), n in self.emcy_counts.items():
+            if code != 0:
+                by_node[dev] += n
+        resets = sum(n for (_dev, code), n in self.emcy_counts.items() if code == 0)
+        return {
+            "duplicate_producer": dict(self.duplicates),
+            "foreign_nmt": self.foreign_nmt,
+            "foreign_master": dict(self.foreign_master),
+            "emcy": {
+                "frames": sum(by_node.values()),
+                "resets": resets,
+                "by_node": dict(by_node),
+                "latest": [[t, dev, f"0x{code & 0xFFFF:04X}"] for t, dev, code in list(self.emcy)[-8:]],
+            },
+            "reactions": {
+                f.name: getattr(self.config, f.name) for f in fields(self.config) if f.name in KINDS
+            },
+        }
