@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from contextlib import ExitStack
 from pathlib import Path
@@ -42,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     from hil_gateway.errors import ConfigError
     from hil_gateway.perception.zenoh_link import ZenohConfigError
     from hil_gateway.rt import RtError, apply_rt, freeze_gc
-    from hil_gateway.service.runner import SignalHandlers, make_scheduler, open_service, run_loop
+    from hil_gateway.service.runner import make_scheduler, open_service, serve
     from hil_gateway.world.scenario import load_scenario
 
     try:
@@ -99,20 +98,12 @@ def run(args: argparse.Namespace) -> int:
         def done(g) -> bool:
             return duration is not None and g.mission_t_s >= duration
 
-        with SignalHandlers(gw):
-            res = run_loop(gw, sched, done=done)
-        summary = {
-            **gw.status(),
-            "loop_cycles": res.cycles,
-            "skipped_periods": sched.skipped_periods,
-            **sched.stats.summary(),
-        }
-        if args.summary:
-            args.summary.write_text(json.dumps(summary, indent=2))
+        code, summary = serve(gw, sched, done=done, summary_path=args.summary)
         print(
-            f"hil-gateway run: stopped after {res.cycles} cycles, mode {summary['mode']}, "
-            f"safe stops {summary['safe_stops']}, deadline misses {summary['deadline_misses']}, "
-            f"frame errors {sum(summary['frame_errors'].values())}",
+            f"hil-gateway run: stopped ({summary['exit']}) after {summary.get('loop_cycles')} cycles, "
+            f"mode {summary.get('mode')}, safe stops {summary.get('safe_stops')}, "
+            f"deadline misses {summary.get('deadline_misses')}, "
+            f"frame errors {sum(summary.get('frame_errors', {}).values())}",
             flush=True,
         )
-    return 0
+    return code
