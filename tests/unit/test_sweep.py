@@ -121,7 +121,7 @@ def toml_text(doc: dict) -> str:
                     "ins.position_noise_m": {"nominal": 0.01, "tolerance": 0.0, "distribution": "uniform"}
                 },
             },
-            ["[sensors] ins.position_noise_m", "sensor"],
+            ["[sensors] ins.position_noise_m", "plant profile"],
         ),
         (
             {"sweep": {"scenarios": ["test1"]}, "settings": {"r_uu": [1.0]}},
@@ -232,10 +232,18 @@ def test_apply_plant_draws_maps_robot_toml_keys_and_refuses_the_rest():
     assert apply_plant_draws({}, doc).params is None
     with pytest.raises(PlantDrawError, match=r"\[body\] mass_kg: must be > 0"):
         apply_plant_draws({"body.mass_kg": -1.0}, doc)
-    with pytest.raises(PlantDrawError, match="sensor"):
-        apply_plant_draws({"ins.position_noise_m": 0.01}, doc)
-    with pytest.raises(PlantDrawError, match="profiles are not available"):
-        apply_plant_draws({"body.mass_kg": 300.0}, doc, profile="bitnaza")
+    with pytest.raises(PlantDrawError, match="neither 'surface', a robot.toml leaf"):
+        apply_plant_draws({"ins.position_noise_m": 0.01}, doc)  # not a profile key (position_rms_m is)
+
+
+def test_sensor_and_profile_draws_become_plant_profile_overrides():
+    doc = read_robot_doc()
+    s = apply_plant_draws({"ins.position_rms_m": 0.02, "params.mass_scale": 1.1}, doc, profile="bitnaza")
+    assert s.params is None and s.profile.name == "bitnaza"
+    assert s.profile.ins.position_rms_m == 0.02 and s.profile.params.mass_scale == 1.1
+    assert apply_plant_draws({}, doc, profile="ideal").profile.ins.position_rms_m == 0.0
+    with pytest.raises(PlantDrawError, match="ins"):
+        apply_plant_draws({"ins.position_rms_m": -1.0}, doc, profile="bitnaza")
 
 
 # ---- engines ---------------------------------------------------------------------------------------

@@ -1,16 +1,17 @@
 """Plant-parameter and sensor draws -> what the closed-loop sim can apply: the ONE place they are mapped.
 
 A run's draws are a dict of dotted overrides, e.g. ``{"body.mass_kg": 283.1, "surface": "wet_asphalt",
-"tire.surfaces.dry_asphalt.c1": 1.21}``. What the sim supports today:
+"ins.position_rms_m": 0.02}``:
 
 - ``surface``: the plant's road surface (a ``[tire.surfaces.*]`` name of robot.toml; model mismatch);
 - any leaf of robot.toml, by its dotted path (``body.*``, ``wheel.*``, ``tire.*``, ``leg.*``, in the
-  file's units: ``leg.steer_max_deg`` is in deg): the plant gets these parameters, the controller keeps
-  the nominal ones.
-
-Anything else (sensor figures such as ``ins.position_noise_m``, plant profiles) is refused with a
-PlantDrawError that says why: the current sim has perfect sensors and one plant model. Plant profiles
-connect here: ``apply_plant_draws`` is the only function that turns draws into plant inputs.
+  file's units: ``leg.steer_max_deg`` is in deg): the plant's base parameters (the controller keeps the
+  nominal ones);
+- any key of a plant profile (``plant_emulator/data/plants/*.toml``: ``params.*``, ``tire.*_scale``,
+  ``drive.*``, ``encoder.*``, ``cylinder.*``, ``ins.*`` sensor figures, in the profile's units): an
+  override of the sweep's plant profile (``plant_profile``, default ``DEFAULT_PLANT_PROFILE``), applied
+  with ``PlantProfile.with_overrides``. A key that is both (``tire.c1_scale`` is a profile key,
+  ``tire.surfaces.*`` robot.toml's) goes where it exists.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from typing import Any
 
 from hil_gateway.model.params import RobotParams, RobotParamsError, robot_params_from_dict
 from hil_gateway.resources import data_path
+from plant_emulator.profile import PlantProfile, PlantProfileError, load_plant_profile
 
 SURFACE_KEY = "surface"
 """Draw key of the plant's road surface (a string)."""
@@ -36,10 +38,12 @@ class PlantDrawError(ValueError):
 
 @dataclass(frozen=True)
 class PlantSetup:
-    """What one run's draws give the sim: plant parameters and road surface (None: the controller's)."""
+    """What one run's draws give the sim: plant parameters and road surface (None: the controller's) and
+    the plant profile with its overrides (its imperfections and sensor models)."""
 
     params: RobotParams | None = None
     surface: str | None = None
+    profile: PlantProfile | None = None
     applied: dict[str, Any] = field(default_factory=dict)
 
 
@@ -58,29 +62,59 @@ def surfaces_of(robot_doc: Mapping[str, Any]) -> list[str]:
     return sorted(robot_doc.get("tire", {}).get("surfaces", {}))
 
 
+def _in_robot_doc(key: str, robot_doc: Mapping[str, Any]) -> bool:
+    node: Any = robot_doc
+    for part in key.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return False
+        node = node[part]
+    if isinstance(node, bool) or not isinstance(node, int | float):
+        raise PlantDrawError(f"{key!r} is a table of robot.toml, not a number: name one of its keys")
+    return True
+
+
+def _profile_accepts(key: str, profile: PlantProfile) -> bool:
+    try:
+        profile.with_overrides({key: _current(profile, key)})
+    except PlantProfileError:
+        return False
+    return True
+
+
+def _current(profile: PlantProfile, key: str) -> Any:
+    table, _, leaf = key.partition(".")
+    return profile.raw.get(table, {}).get(leaf, 1.0)
+
+
 def check_draw_key(key: str, robot_doc: Mapping[str, Any], profile: str | None = None) -> None:
     """Raise PlantDrawError unless ``apply_plant_draws`` can apply ``key`` (checked before a sweep starts)."""
-    if profile is not None:
-        raise PlantDrawError(
-            f"plant profile {profile!r}: plant profiles are not available to the sweep yet; the sim's "
-            "plant is robot.toml with the draws applied (leave plant_profile out)"
-        )
-    if key == SURFACE_KEY:
+    if key == SURFACE_KEY or _in_robot_doc(key, robot_doc):
         return
+    prof = _load_profile(profile)
+    if not _profile_accepts(key, prof):
+        raise PlantDrawError(
+            f"{key!r} is neither 'surface', a robot.toml leaf (body.*, wheel.*, tire.*, leg.*: "
+            f"{_missing_part(key, robot_doc)}) nor a key of the plant profile {prof.name!r} (params.*, "
+            f"tire.*_scale, drive.*, encoder.*, cylinder.*, ins.*: see docs/plant-emulator.md)"
+        )
+
+
+def _missing_part(key: str, robot_doc: Mapping[str, Any]) -> str:
+    """Where the dotted ``key`` leaves robot.toml, e.g. "no 'mas_kg' in body"."""
     node: Any = robot_doc
     parts = key.split(".")
     for i, part in enumerate(parts):
         if not isinstance(node, Mapping) or part not in node:
-            head = ".".join(parts[:i]) or "robot.toml"
-            raise PlantDrawError(
-                f"{key!r} is not a parameter the sim can apply: no {part!r} in {head} (the sim applies "
-                f"'surface' and the robot.toml leaves body.*, wheel.*, tire.*, leg.*; sensor figures "
-                f"such as ins.* need the plant profiles' sensor models, which the current sim has not: "
-                f"its sensors are perfect)"
-            )
+            return f"no {part!r} in {'.'.join(parts[:i]) or 'robot.toml'}"
         node = node[part]
-    if isinstance(node, bool) or not isinstance(node, int | float):
-        raise PlantDrawError(f"{key!r} is a table of robot.toml, not a number: name one of its keys")
+    return "not a number"
+
+
+def _load_profile(profile: str | None) -> PlantProfile:
+    try:
+        return load_plant_profile(profile)
+    except PlantProfileError as e:
+        raise PlantDrawError(str(e)) from e
 
 
 def apply_plant_draws(
@@ -95,6 +129,7 @@ def apply_plant_draws(
     doc = copy.deepcopy(dict(robot_doc))
     surface: str | None = None
     numeric = False
+    overrides: dict[str, Any] = {}
     for key, value in draws.items():
         check_draw_key(key, doc, profile)
         if key == SURFACE_KEY:
@@ -104,6 +139,9 @@ def apply_plant_draws(
             continue
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise PlantDrawError(f"{key} must be a finite number, got {value!r}")
+        if not _in_robot_doc(key, doc):
+            overrides[key] = float(value)
+            continue
         *tables, leaf = key.split(".")
         node = doc
         for t in tables:
@@ -116,4 +154,10 @@ def apply_plant_draws(
             params = robot_params_from_dict(doc, src="plant draws")
         except RobotParamsError as e:
             raise PlantDrawError(str(e)) from e
-    return PlantSetup(params=params, surface=surface, applied=dict(draws))
+    prof = _load_profile(profile)
+    if overrides:
+        try:
+            prof = prof.with_overrides(overrides)
+        except PlantProfileError as e:
+            raise PlantDrawError(str(e)) from e
+    return PlantSetup(params=params, surface=surface, profile=prof, applied=dict(draws))

@@ -126,6 +126,8 @@ def _run(task: RunTask, out: Path) -> dict[str, Any]:
             duration_s=task.duration_s,
             plant_params=setup.params,
             plant_surface=setup.surface,
+            plant=setup.profile,
+            seed=task.seed,
         )
         write_metrics(res.metrics, out)
         write_log(res.log, out)
