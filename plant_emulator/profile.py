@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil_gateway.errors import ConfigError
 from hil_gateway.model.params import BurckhardtSurface, RobotParams
 
 DEFAULT_PLANT_PROFILE = "ideal"
@@ -43,7 +44,7 @@ PLANTS_DIR = Path(__file__).resolve().parent / "data" / "plants"
 SIM_IO_MODES = ("direct", "emulated")
 
 
-class PlantProfileError(ValueError):
+class PlantProfileError(ConfigError):
     """A plant profile cannot be found, is not valid TOML, or has an unknown key or a bad value."""
 
 

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+from hil_gateway.errors import HilError
 from hil_gateway.hil.sweep.engines import LocalEngine, RayEngine
 from hil_gateway.hil.sweep.spec import RunTask, SweepSpec, expand_tasks, spec_from_dict
 from hil_gateway.hil.sweep.summary import write_report
@@ -38,7 +39,7 @@ RUNS_DIR = "runs"
 RERUN_DIR = "rerun"
 
 
-class SweepError(RuntimeError):
+class SweepError(HilError, RuntimeError):
     """A sweep cannot start or go on (output folder in use, resume of another sweep, unknown seed)."""
 
 

@@ -21,12 +21,13 @@ from typing import Any
 
 import hil_gateway
 import plant_emulator
+from hil_gateway.errors import HilError
 
 TaskFn = Callable[[Any], Any]
 Result = tuple[Any, Any, str | None]
 
 
-class EngineError(RuntimeError):
+class EngineError(HilError, RuntimeError):
     """An engine cannot start (Ray missing, cluster unreachable)."""
 
 

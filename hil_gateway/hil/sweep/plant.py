@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil_gateway.errors import HilError
 from hil_gateway.model.params import RobotParams, RobotParamsError, robot_params_from_dict
 from hil_gateway.resources import data_path
 from plant_emulator.profile import PlantProfile, PlantProfileError, load_plant_profile
@@ -32,7 +33,7 @@ SURFACE_KEY = "surface"
 """Draw key of the plant's road surface (a string)."""
 
 
-class PlantDrawError(ValueError):
+class PlantDrawError(HilError, ValueError):
     """A draw key or value the plant cannot take (unknown key, sensor figure, bad value)."""
 
 

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from hil_gateway.control.config import ControllerConfig
+from hil_gateway.errors import ConfigError
 from hil_gateway.hil.sweep.plant import PlantDrawError, check_draw_key, read_robot_doc, surfaces_of
 from hil_gateway.resources import data_path
 from hil_gateway.world.scenario import ScenarioError, load_scenario, scenario_path
@@ -73,7 +74,7 @@ _DRAW_SPEC_KEYS = {"nominal", "tolerance", "distribution", "choices"}
 _SETTING_EXCLUDED = {"name"}
 
 
-class SweepSpecError(ValueError):
+class SweepSpecError(ConfigError):
     """A sweep file or flag is malformed; the message names the file, the table and the key."""
 
 
