@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from hil_gateway.commands.common import add_plant_arguments
+
 HELP = "end-to-end HIL run: gateway service + plant emulator + perception stand-in; report into --out"
 
 
@@ -27,14 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--perception-latency-s", type=float, default=0.1)
     parser.add_argument("--perception-range-m", type=float, default=None)
     parser.add_argument("--no-plots", action="store_true")
-    from plant_emulator.profile import DEFAULT_PLANT_PROFILE
-
-    parser.add_argument(
-        "--plant",
-        default=DEFAULT_PLANT_PROFILE,
-        help=f"plant profile: ideal, bitnaza or a .toml file (default {DEFAULT_PLANT_PROFILE})",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the plant's random models (default 0)")
+    add_plant_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -8,6 +8,8 @@ import json
 import sys
 from pathlib import Path
 
+from hil_gateway.commands.common import add_plant_arguments
+
 HELP = "closed-loop simulation of a scenario without CAN (metrics.json + plots)"
 
 
@@ -26,14 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--plant-surface", help="road surface of the plant (model mismatch; default: scenario's)"
     )
     parser.add_argument("--plant-mass-kg", type=float, help="robot mass of the plant (model mismatch), kg")
-    from plant_emulator.profile import DEFAULT_PLANT_PROFILE
-
-    parser.add_argument(
-        "--plant",
-        default=DEFAULT_PLANT_PROFILE,
-        help=f"plant profile: ideal, bitnaza or a .toml file (default {DEFAULT_PLANT_PROFILE})",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="seed of the plant's random models (default 0)")
+    add_plant_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
