@@ -33,11 +33,12 @@ from typing import Any
 from hil_gateway.errors import ConfigError
 from hil_gateway.model.params import BurckhardtSurface, RobotParams
 
-DEFAULT_PLANT_PROFILE = "ideal"
+DEFAULT_PLANT_PROFILE = "bitnaza"
 """Profile of ``hil-gateway sim``, ``hil-gateway demo`` and ``plant-emulator run`` without ``--plant``.
 
-"ideal" until the estimator and the robust controller land; then "bitnaza" (every code path works
-with both)."""
+"bitnaza": the realistic plant (parameters off nominal, drive lag and ripple, encoders, cylinder loop,
+SPAN-CPT errors and latency) is the default everywhere; "ideal" (the controller's own model with perfect
+sensors) is for regressions only."""
 
 PLANTS_DIR = Path(__file__).resolve().parent / "data" / "plants"
 
