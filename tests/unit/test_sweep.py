@@ -42,13 +42,15 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def small_doc(samples: int = 2, duration_s: float = 1.5, **sweep) -> dict:
-    """A short sweep of Test 1 with the no2 controller and two plant draws."""
+    """A short sweep of Test 1 with the no2 controller and two plant draws (ideal profile: the controller
+    sees the plant's state from the first cycle, so a run has exactly duration_s / 0.02 cycles)."""
     return {
         "sweep": {
             "scenarios": ["test1"],
             "samples": samples,
             "seed": 7,
             "controller": "no2",
+            "plant_profile": "ideal",
             "duration_s": duration_s,
             "worst_by": "max_abs_error_x_m",
             **sweep,
