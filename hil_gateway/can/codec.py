@@ -31,7 +31,7 @@ from hil_gateway.can.cia402 import (
     tpdo_id,
 )
 from hil_gateway.can.config import CanConfig
-from hil_gateway.can.crc import E2E_COUNTER_MODULO, E2eCounterCheck, e2e_p01_crc
+from hil_gateway.can.crc import E2E_COUNTER_MODULO, E2eCounterCheck, e2e_p01_protect, e2e_p01_reject_reason
 from hil_gateway.can.fastpacket import FastPacketAssembler, split
 from hil_gateway.resources import dbc_dir
 
@@ -339,9 +339,11 @@ class Codec:
             self.errors["bad_length"] += 1
             return None
         protected = route.kind == "gateway_status"
-        if protected and e2e_p01_crc(self.cfg.gateway.status_data_id, data[1:]) != data[0]:
-            self.errors["bad_crc"] += 1  # integrity first: a corrupt frame says nothing about its ranges
-            return None
+        if protected:  # integrity first (autosar-e2e's profile 1 check): a corrupt frame says nothing more
+            reason = e2e_p01_reject_reason(data, self.cfg.gateway.status_data_id)
+            if reason is not None:
+                self.errors[reason] += 1
+                return None
         raw = self._raw_decode(layout, data, ("Counter",) if protected else ())
         if raw is None:
             return None
@@ -609,7 +611,7 @@ class Codec:
             "SolverOk": 1 if solver_ok else 0,
         }
         body = bytearray(lay.encode(raw))
-        body[0] = e2e_p01_crc(self.cfg.gateway.status_data_id, bytes(body[1:]))
+        e2e_p01_protect(body, self.cfg.gateway.status_data_id)
         self._status_counter = (self._status_counter + 1) % E2E_COUNTER_MODULO
         return self._msg(self.cfg.gateway.status_id, bytes(body))
 

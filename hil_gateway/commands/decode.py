@@ -7,9 +7,10 @@ import pathlib
 import sys
 
 from hil_gateway.traces.progress import Progress
-from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace
+from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace, trace_bus_map
 
 HELP = "decode a CAN trace (.blf .asc .log/candump -l .trc .csv) into physical signals; list bad frames"
+DEFAULT_MAX_UNKNOWN_PERCENT = 1.0  # more frames than this that fit no bus of the mapping: exit 1
 
 
 def _channel_pair(text: str) -> tuple[str, str]:
@@ -37,7 +38,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=_channel_pair,
         default=[],
         metavar="CHANNEL=BUS",
-        help="which configured bus a recorded channel is (default: by the configured channel names)",
+        help="which configured bus a recorded channel is (default: the trace's bus map, TRACE.buses.json; "
+        "without one, by the configured channel names); overrides the map for that channel",
+    )
+    parser.add_argument(
+        "--no-bus-map",
+        action="store_true",
+        help="ignore the trace's bus map (guess the buses from the configured channel names)",
+    )
+    parser.add_argument(
+        "--max-unknown-percent",
+        type=float,
+        default=DEFAULT_MAX_UNKNOWN_PERCENT,
+        metavar="P",
+        help="frames whose id is unknown on their bus (or whose channel is no bus) are a sign of a wrong "
+        "mapping: decode warns at any, and exits 1 when they are more than P %% of the trace "
+        f"(default {DEFAULT_MAX_UNKNOWN_PERCENT:g})",
     )
     parser.add_argument(
         "--default-bus", help="bus for channels nothing else matches (default: the first bus)"
@@ -55,20 +71,49 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--progress", choices=("auto", "always", "never"), default="auto")
 
 
-def run(args: argparse.Namespace) -> int:
+def _setup(args: argparse.Namespace):
+    """(codec, channel map, description of the mapping) for the trace, from its bus map or the options."""
     from hil_gateway.can.codec import Codec
-    from hil_gateway.can.config import ConfigError, load_can_config
-    from hil_gateway.traces.decode import ChannelMap, TraceDecoder, decode_trace, plot_series
+    from hil_gateway.can.config import load_can_config
+    from hil_gateway.traces.busmap import config_for_map, describe, sidecar_path
+    from hil_gateway.traces.decode import ChannelMap
 
-    try:
-        check_readable(args.trace)
-        cfg = load_can_config(args.config)
-        codec = Codec(cfg)
+    check_readable(args.trace)
+    cfg = load_can_config(args.config)
+    bus_map = None if args.no_bus_map else trace_bus_map(args.trace)
+    if bus_map is None:
         channel_map = ChannelMap(
             {name: str(bus.channel) for name, bus in cfg.buses.items()},
             explicit=dict(args.channel_map),
             default_bus=args.default_bus,
         )
+        why = "ignored (--no-bus-map)" if args.no_bus_map else "none with the trace"
+        return Codec(cfg), channel_map, f"bus map: {why}; channels matched by the configured names"
+    cfg, by_channel = config_for_map(cfg, bus_map)
+    explicit: dict[object, str] = dict(by_channel)
+    for ch, bus in args.channel_map:
+        if bus not in cfg.buses:
+            raise ValueError(f"--channel-map {ch}={bus}: no bus {bus!r} (configured: {', '.join(cfg.buses)})")
+        explicit = {k: v for k, v in explicit.items() if str(k) != ch}
+        explicit[ch] = bus
+    default = args.default_bus if args.default_bus else explicit.get(None)
+    channel_map = ChannelMap(
+        {name: str(b.channel) for name, b in cfg.buses.items()},
+        explicit=explicit,
+        default_bus=default,
+        only_explicit=default is None,
+    )
+    side = sidecar_path(args.trace)
+    where = side.name if side.is_file() else "inside the trace"
+    return Codec(cfg), channel_map, f"bus map ({where}): {describe(bus_map)}"
+
+
+def run(args: argparse.Namespace) -> int:
+    from hil_gateway.can.config import ConfigError
+    from hil_gateway.traces.decode import TraceDecoder, decode_trace, mismatch_share, plot_series
+
+    try:
+        codec, channel_map, mapping = _setup(args)
     except (TraceError, ConfigError, ValueError, OSError) as exc:
         print(f"decode: {exc}", file=sys.stderr)
         return 2
@@ -77,12 +122,12 @@ def run(args: argparse.Namespace) -> int:
     plot_dir = pathlib.Path(args.plot_dir) if args.plot_dir else (out.parent if out else pathlib.Path("."))
     enabled = {"auto": None, "always": True, "never": False}[args.progress]
     progress = Progress(None, label="frames", enabled=enabled)
-    if progress.enabled:
-        progress.total = count_frames(args.trace)
     decoder = TraceDecoder(codec, channel_map)
     sig_file = open(out, "w", newline="") if out else None  # noqa: SIM115
     bad_file = open(bad_path, "w", newline="") if bad_path else None  # noqa: SIM115
     try:
+        if progress.enabled:
+            progress.total = count_frames(args.trace)
         series = decode_trace(
             read_trace(args.trace),
             decoder,
@@ -101,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
                 f.close()
     progress.close()
     st = decoder.stats
+    print(mapping)
     print(
         f"{st.frames} frames: {st.decoded} messages decoded, {st.pending} fast-packet pieces, "
         f"{sum(st.bad.values())} bad, {sum(st.ignored.values())} ignored"
@@ -118,6 +164,20 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         for path in plot_series(series, plot_dir):
             print(f"plot -> {path}")
+    n_mismatch, share = mismatch_share(st)
+    if n_mismatch:
+        print(
+            f"decode: warning: {n_mismatch} of {st.frames} frames ({share:.1f} %) do not fit the bus mapping "
+            "(unknown id on their bus, or a channel of no bus): wrong --config or --channel-map?",
+            file=sys.stderr,
+        )
+        if share > args.max_unknown_percent:
+            print(
+                f"decode: more than {args.max_unknown_percent:g} % of the frames do not fit "
+                "(--max-unknown-percent): failing",
+                file=sys.stderr,
+            )
+            return 1
     if args.strict and st.bad:
         return 1
     return 0

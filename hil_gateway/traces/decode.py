@@ -6,9 +6,14 @@ A frame the codec drops is a *bad frame*: it is listed with the reason the codec
 ...; see docs/can-interface.md). Frames that are fine but not for us (``codec.ignored``, e.g. an INS PGN from
 another source address) are counted, not listed as bad.
 
-Which configured bus a trace channel belongs to: an explicit ``channel_map`` first, then a bus name
-(``drive``, ``leg``: the demo's trace records those), then the configured channel names (``can0`` matches
-``can0`` and the number 0 that BLF/ASC store, and also ``vcan0``), then ``default_bus``.
+Which configured bus a trace channel belongs to: an explicit ``channel_map`` first (the trace's own bus
+map, docs/traces.md, gives it), then a bus name (``drive``, ``leg``), then the configured channel names
+(``can0`` matches ``can0`` and the number 0 that BLF/ASC store, and also ``vcan0``), then ``default_bus``.
+With ``only_explicit`` (a trace with a bus map) a channel the map does not name belongs to no bus: its
+frames count as ``unknown_bus``.
+
+Frames that do not match the mapping (``unknown_id``, ``unknown_bus``) are the sign of a wrong mapping;
+:func:`mismatch_share` gives their share for the ``decode`` warning and threshold.
 """
 
 from __future__ import annotations
@@ -27,6 +32,8 @@ from hil_gateway.traces.play import same_channel
 if TYPE_CHECKING:
     from hil_gateway.can.codec import Codec, Decoded
 
+UNMAPPED_BUS = "(unmapped)"  # not a bus name: the codec counts its frames as unknown_bus
+MISMATCH_REASONS = ("unknown_id", "unknown_bus")
 SIGNAL_COLUMNS = ("timestamp_s", "channel", "bus", "can_id", "frame", "kind", "device", "signal", "value")
 BAD_COLUMNS = ("timestamp_s", "channel", "bus", "can_id", "extended", "dlc", "data", "reason")
 
@@ -85,11 +92,13 @@ class ChannelMap:
     def __init__(
         self,
         bus_channels: Mapping[str, str],
-        explicit: Mapping[str, str] | None = None,
+        explicit: Mapping[object, str] | None = None,
         default_bus: str | None = None,
+        only_explicit: bool = False,
     ) -> None:
         self.bus_channels = dict(bus_channels)
         self.explicit = dict(explicit or {})
+        self.only_explicit = only_explicit
         for bus in self.explicit.values():
             if bus not in self.bus_channels:
                 raise ValueError(
@@ -109,9 +118,17 @@ class ChannelMap:
             pass
         bus = None
         for rec, name in self.explicit.items():
-            if same_channel(channel, rec):
+            if rec is None or channel is None:
+                hit = rec is None and channel is None
+            elif self.only_explicit:  # a bus map names channels exactly
+                hit = str(channel) == str(rec)
+            else:
+                hit = same_channel(channel, str(rec))
+            if hit:
                 bus = name
                 break
+        if bus is None and self.only_explicit:
+            bus = UNMAPPED_BUS
         if bus is None and str(channel) in self.bus_channels:
             bus = str(channel)  # the demo records bus names ("drive", "leg") as channels
         if bus is None:
@@ -174,6 +191,13 @@ class TraceDecoder:
         elif bad is None:
             self.stats.pending += 1
         return bus, decoded, bad
+
+
+def mismatch_share(stats: DecodeStats) -> tuple[int, float]:
+    """Frames that do not fit the bus mapping (unknown id on their bus, or a channel of no bus) and their
+    share of all frames, percent."""
+    n = sum(stats.bad.get(r, 0) for r in MISMATCH_REASONS)
+    return n, (100.0 * n / stats.frames if stats.frames else 0.0)
 
 
 def signal_rows(msg: can.Message, bus: str, d: Decoded) -> Iterator[list[object]]:

@@ -212,8 +212,35 @@ def test_status_crc_is_the_documented_e2e_p01_crc() -> None:
 
     m = Codec(CFG).encode_gateway_status("ready", 0, "track")
     data = bytes(m.data)
-    assert data[0] == crc8_j1850(bytes([0x20, 0x01]) + data[1:])  # Data ID 0x0120, low byte first
+    # E2E profile 1: J1850 polynomial, initial value 0, no final XOR, over Data ID 0x0120 low byte first
+    assert data[0] == crc8_j1850(bytes([0x20, 0x01]) + data[1:], 0x00, 0x00)
     assert data[1:5] == bytes([0, 1, 0, 0])
+
+
+def test_status_frames_pass_the_third_party_e2e_profile1_check() -> None:
+    """Every status frame the codec sends is accepted by autosar-e2e's profile 1 check (DATAID_BOTH)."""
+    from e2e import p01
+
+    tx = Codec(CFG)
+    modes, behaviours = (
+        ("init", "ready", "running", "degraded", "stopped", "fault"),
+        ("track", "widen", "hold"),
+    )
+    frames = [
+        bytes(tx.encode_gateway_status(modes[k % 6], k % 2, behaviours[k % 3], 1e-4 * k, k % 5 != 0).data)
+        for k in range(2328)
+    ]
+    accepted = sum(p01.e2e_p01_check(bytearray(f), CFG.gateway.status_data_id, length=8) for f in frames)
+    assert accepted == len(frames)
+    assert not any(
+        p01.e2e_p01_check(bytearray(f), CFG.gateway.status_data_id + 1, length=8) for f in frames[:50]
+    )
+    # and the other way round: frames protected by the package (its own counter) decode with our codec
+    rx, data = Codec(CFG), bytearray(frames[0])
+    for _ in range(40):
+        p01.e2e_p01_protect(data, CFG.gateway.status_data_id, length=8, increment_counter=True)
+        assert rx.decode(can.Message(arbitration_id=0x120, data=bytes(data), is_extended_id=False), "drive")
+    assert not rx.errors
 
 
 @pytest.mark.parametrize(

@@ -55,7 +55,16 @@ def test_e2e_crc_detects_any_single_bit_flip(data_id: int, body: bytes, bit: int
 def test_e2e_crc_covers_the_data_id() -> None:
     body = bytes(7)
     assert e2e_p01_crc(0x0120, body) != e2e_p01_crc(0x0121, body)
-    assert e2e_p01_crc(0x0120, body) == crc8_j1850(bytes([0x20, 0x01]) + body)
+    assert e2e_p01_crc(0x0120, body) == crc8_j1850(bytes([0x20, 0x01]) + body, 0x00, 0x00)
+
+
+@given(st.integers(0, 0xFFFF), st.binary(min_size=7, max_size=7))
+def test_e2e_crc_is_the_one_of_autosar_e2e_profile1(data_id: int, body: bytes) -> None:
+    from e2e import p01
+
+    frame = bytearray(b"\x00" + body)
+    p01.e2e_p01_protect(frame, data_id, length=8, increment_counter=False)
+    assert frame[0] == e2e_p01_crc(data_id, body)
 
 
 def test_counter_check_sequence() -> None:

@@ -12,7 +12,7 @@ from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import load_can_config
 from hil_gateway.cli import main
 from hil_gateway.traces.decode import ChannelMap, TraceDecoder, matches
-from hil_gateway.traces.record import TraceRecorder
+from hil_gateway.traces.record import TraceRecorder, gateway_trace_recorder
 from hil_gateway.traces.tracefile import read_trace
 
 # half a scaling step of each signal (docs/can-interface.md) plus float noise
@@ -180,25 +180,26 @@ def _same(signal: str, want, got: str) -> bool:
     return abs(value - want) <= tol
 
 
-@pytest.mark.parametrize("suffix", [".blf", ".log", ".asc"])
+@pytest.mark.parametrize("suffix", [".blf", ".log", ".asc", ".trc"])
 def test_recorded_trace_decodes_to_the_signals_that_were_sent(tmp_path, suffix):
     frames, expected, bad = make_run()
     trace = tmp_path / f"run{suffix}"
-    with TraceRecorder(trace) as rec:
+    with gateway_trace_recorder(trace, load_can_config()) as rec:
         for m in frames:
             rec.on_message_received(m)
     out = tmp_path / "run.csv"
     rc = main(["decode", str(trace), "-o", str(out), "--progress", "never"])
     assert rc == 0
     got = _read_signals(out)
-    t_first = frames[0].timestamp
-    # ASC stores times relative to the start of the file: compare relative times
-    rel = suffix == ".asc"
+    # ASC stores times relative to its first frame: the bus map keeps the exact start, so times come back
     n_checked = 0
+    near = {}  # (device, kind) -> decoded time stamps; ASC keeps times to the microsecond
+    for ts, device, kind in got:
+        near.setdefault((device, kind), []).append(ts)
     for t, device, kind, signals in expected:
-        ts = t - t_first if rel else t
-        key = (f"{ts:.6f}", device, kind)
-        assert key in got, f"{key} missing from the decoded CSV"
+        stamp = min(near.get((device, kind), ["nan"]), key=lambda x: abs(float(x) - t))
+        assert abs(float(stamp) - t) <= 1.5e-6, f"{t} {device} {kind} missing from the decoded CSV"
+        key = (stamp, device, kind)
         for name, value in signals.items():
             assert name in got[key], (key, name)
             assert _same(name, value, got[key][name]), (key, name, value, got[key][name])
@@ -210,8 +211,7 @@ def test_recorded_trace_decodes_to_the_signals_that_were_sent(tmp_path, suffix):
     reasons = [r["reason"] for r in bad_rows]
     assert sorted(reasons) == sorted([r for _, r in bad] + ["fast_packet_incomplete"])
     for t, reason in bad:
-        ts = t - t_first if rel else t
-        assert any(r["reason"] == reason and r["timestamp_s"] == f"{ts:.6f}" for r in bad_rows), reason
+        assert any(r["reason"] == reason and abs(float(r["timestamp_s"]) - t) <= 1.5e-6 for r in bad_rows)
 
 
 def test_decoder_counts_per_kind_and_reason():
