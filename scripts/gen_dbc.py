@@ -4,6 +4,11 @@
 Usage: ``python scripts/gen_dbc.py [--config gateway.toml] [--out dbc/]``. The committed DBC files are the
 output for the default configuration; regenerate them only when node ids or the INS address/PGN change.
 Layouts and their sources: docs/can-interface.md.
+
+Also writes dbc/drive_bus_reassembled.dbc: the 34-byte INSPVACMP payload as it is after NMEA 2000
+fast-packet reassembly (a J1939 parameter group of the same id). drive_bus.dbc describes the 8-byte pieces
+on the wire (INSPVACMP_FP, multiplexed by the frame index), so a tool decoding the wire frames (``cantools
+decode``) has a definition of the right length for every classic frame.
 """
 
 from __future__ import annotations
@@ -19,14 +24,20 @@ sys.path.insert(0, str(ROOT))
 from hil_gateway.can.cia402 import (  # noqa: E402
     COB_NMT,
     COB_SYNC,
+    CONTROLWORD_FIELDS,
+    EMCY_CODE_NAMES,
     NMT_COMMAND_NAMES,
     NMT_STATE_NAMES,
+    STATUSWORD_FIELDS,
+    WordField,
     emcy_id,
     heartbeat_id,
     rpdo_id,
     tpdo_id,
 )
 from hil_gateway.can.config import CanConfig, load_can_config  # noqa: E402
+from hil_gateway.can.fastpacket import FIRST_FRAME_BYTES, NEXT_FRAME_BYTES, frame_count  # noqa: E402
+from hil_gateway.can.novatel import INS_STATUS_NAMES, POSITION_TYPE_NAMES  # noqa: E402
 
 SRC_CIA301 = "CiA 301 (CANopen application layer), predefined connection set"
 SRC_CIA402 = "CiA 402 / IEC 61800-7-201 (drives and motion control profile)"
@@ -62,13 +73,17 @@ class Sig:
     unit: str = ""
     comment: str = ""
     choices: dict[int, str] = field(default_factory=dict)
+    mux: str = ""  # "M": the multiplexer signal; "m<k>": present when the multiplexer is k
 
     def limits(self) -> tuple[float, float]:
         if self.signed:
             lo, hi = -(2 ** (self.bits - 1)), 2 ** (self.bits - 1) - 1
         else:
             lo, hi = 0, 2**self.bits - 1
-        lo_p, hi_p = lo * self.scale + self.offset, hi * self.scale + self.offset
+        if isinstance(self.scale, int) and isinstance(self.offset, int):  # exact integers, any width
+            lo_p, hi_p = lo * self.scale + self.offset, hi * self.scale + self.offset
+        else:
+            lo_p, hi_p = lo * float(self.scale) + self.offset, hi * float(self.scale) + self.offset
         return (
             lo_p if self.minimum is None else self.minimum,
             hi_p if self.maximum is None else self.maximum,
@@ -86,9 +101,13 @@ class Msg:
     comment: str
     cycle_ms: int = 0
     extended: bool = False
+    frame_format: str = ""  # VFrameFormat (default StandardCAN / ExtendedCAN from ``extended``)
+    attributes: dict[str, str | int] = field(default_factory=dict)  # further message attributes
 
 
 def _num(x: float) -> str:
+    if isinstance(x, int):
+        return str(x)
     if float(x).is_integer() and abs(x) < 1e15:
         return str(int(x))
     return repr(float(x))
@@ -135,12 +154,35 @@ def canopen_common(cfg: CanConfig) -> list[Msg]:
     ]
 
 
+def word_signals(prefix: str, fields: tuple[WordField, ...], what: str) -> list[Sig]:
+    """The 16 bits of a statusword / controlword as named bit signals with value tables (the codec joins
+    them back into the word)."""
+    return [
+        Sig(
+            f"{prefix}_{f.name}",
+            f.bit,
+            f.length,
+            comment=f"{what} bit {f.bit}: {f.comment}",
+            choices=f.choices,
+        )
+        if f.length == 1
+        else Sig(
+            f"{prefix}_{f.name}",
+            f.bit,
+            f.length,
+            comment=f"{what} bits {f.bit}-{f.bit + f.length - 1}: {f.comment}",
+            choices=f.choices,
+        )
+        for f in fields
+    ]
+
+
 def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers: list[str]) -> list[Msg]:
     period_ms = round(cfg.control_period_s * 1000)
     dev = prefix
     msgs: list[Msg] = []
-    cw = Sig("Controlword", 0, 16, comment="0x6040 controlword")
-    sw = Sig("Statusword", 0, 16, comment="0x6041 statusword")
+    cw = word_signals("CW", CONTROLWORD_FIELDS, "0x6040 controlword")
+    sw = word_signals("SW", STATUSWORD_FIELDS, "0x6041 statusword")
     if kind == "drive":
         msgs.append(
             Msg(
@@ -150,7 +192,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
                 "GATEWAY",
                 [dev],
                 [
-                    cw,
+                    *cw,
                     Sig(
                         "TargetTorque",
                         16,
@@ -174,7 +216,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
                 dev,
                 receivers,
                 [
-                    sw,
+                    *sw,
                     Sig(
                         "TorqueActual",
                         16,
@@ -227,7 +269,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
                 6,
                 "GATEWAY",
                 [dev],
-                [cw, Sig("TargetPosition", 16, 32, True, unit="inc", comment="0x607A target position")],
+                [*cw, Sig("TargetPosition", 16, 32, True, unit="inc", comment="0x607A target position")],
                 f"RPDO1, cyclic synchronous position mode (0x6060 = 8). Source: {SRC_CIA402}.",
                 period_ms,
             )
@@ -239,7 +281,10 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
                 6,
                 dev,
                 receivers,
-                [sw, Sig("PositionActual", 16, 32, True, unit="inc", comment="0x6064 position actual value")],
+                [
+                    *sw,
+                    Sig("PositionActual", 16, 32, True, unit="inc", comment="0x6064 position actual value"),
+                ],
                 f"TPDO1, transmission type 1 (every SYNC). Source: {SRC_CIA402}.",
                 period_ms,
             )
@@ -253,7 +298,13 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
             dev,
             receivers,
             [
-                Sig("ErrorCode", 0, 16, comment="emergency error code (CiA 301 / CiA 402)"),
+                Sig(
+                    "ErrorCode",
+                    0,
+                    16,
+                    comment="emergency error code (CiA 301 / CiA 402)",
+                    choices=EMCY_CODE_NAMES,
+                ),
                 Sig("ErrorRegister", 16, 8, comment="0x1001 error register"),
                 Sig("ManufacturerError", 24, 40, comment="manufacturer specific error field"),
             ],
@@ -287,25 +338,34 @@ def gateway_status(cfg: CanConfig) -> Msg:
                 "CRC",
                 0,
                 8,
-                comment="CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xorout 0xFF) over Data ID low, "
-                "Data ID high, bytes 1..7 (AUTOSAR E2E profile 1 layout, DATAID_BOTH)",
+                comment="AUTOSAR E2E profile 1 CRC (DATAID_BOTH): CRC-8 SAE J1850 polynomial 0x1D chained "
+                "as the profile does (initial value 0x00, no final XOR) over Data ID low byte, Data ID high "
+                "byte, bytes 1..7",
             ),
-            Sig("Counter", 8, 4, minimum=0, maximum=14, comment="E2E alive counter 0..14"),
+            Sig("Counter", 8, 4, minimum=0, maximum=14, comment="E2E profile 1 counter 0..14 (15 invalid)"),
             Sig("Mode", 16, 8, minimum=0, maximum=5, comment="gateway mode", choices=MODES),
             Sig("Gamma", 24, 8, minimum=0, maximum=1, comment="event trigger Gamma(t), paper eq 9"),
             Sig("Behaviour", 32, 8, comment="active behaviour alpha_i, paper eqs 10-11", choices=BEHAVIOURS),
             Sig("SolveTime", 40, 16, scale=0.1, unit="ms", comment="MPC solve wall time of the cycle"),
             Sig("SolverOk", 56, 1, comment="0: command is the shifted previous solution (fallback)"),
         ],
-        "Gateway status, once per control period, E2E protected (counter + CRC).",
+        "Gateway status, once per control period, protected by AUTOSAR E2E profile 1 (E2E_P01_DATAID_BOTH, "
+        f"Data ID 0x{cfg.gateway.status_data_id:04X}, CRC byte 0, counter low nibble of byte 1).",
         round(cfg.control_period_s * 1000),
+        attributes={
+            "E2E_Profile": "P01",
+            "E2E_DataIDMode": "BOTH",
+            "E2E_DataID": cfg.gateway.status_data_id,
+            "E2E_CRCOffsetBits": 0,
+            "E2E_CounterOffsetBits": 8,
+        },
     )
 
 
-def ins_messages(cfg: CanConfig) -> list[Msg]:
-    s = cfg.ins
+def ins_payload_msg(cfg: CanConfig) -> list[Sig]:
+    """The signals of the 34-byte INSPVACMP payload."""
     deg39 = 180.0 / 2**39
-    ins = [
+    return [
         Sig(
             "MessageTime",
             0,
@@ -316,8 +376,14 @@ def ins_messages(cfg: CanConfig) -> list[Msg]:
             unit="s",
             comment="seconds from GPS week start",
         ),
-        Sig("INSStatus", 32, 8, comment="NovAtel Inertial Solution Status (3 = INS_SOLUTION_GOOD)"),
-        Sig("PositionType", 40, 8, comment="NovAtel Position or Velocity Type"),
+        Sig(
+            "INSStatus",
+            32,
+            8,
+            comment="NovAtel Inertial Solution Status (3 = INS_SOLUTION_GOOD)",
+            choices=INS_STATUS_NAMES,
+        ),
+        Sig("PositionType", 40, 8, comment="NovAtel Position or Velocity Type", choices=POSITION_TYPE_NAMES),
         Sig(
             "Latitude",
             48,
@@ -378,18 +444,13 @@ def ins_messages(cfg: CanConfig) -> list[Msg]:
         ),
         Sig("AzimuthRate", 256, 16, True, scale=0.01, unit="deg/s", comment="rate of change of azimuth"),
     ]
+
+
+def ins_messages(cfg: CanConfig) -> list[Msg]:
+    s = cfg.ins
+    inspvacmp_id = j1939_id(s.inspvacmp_priority, s.inspvacmp_pgn, s.source_address)
     return [
-        Msg(
-            "INSPVACMP",
-            j1939_id(s.inspvacmp_priority, s.inspvacmp_pgn, s.source_address),
-            34,
-            "INS",
-            ["GATEWAY"],
-            ins,
-            f"INSPVACMP, compact INS position/velocity/attitude. Source: {SRC_INSPVACMP}.",
-            round(1000 / s.inspvacmp_rate_hz),
-            extended=True,
-        ),
+        inspvacmp_pieces(cfg, inspvacmp_id),
         Msg(
             "GNSS_POSITION_RAPID",
             j1939_id(s.position_priority, 129025, s.source_address),
@@ -441,6 +502,116 @@ def ins_messages(cfg: CanConfig) -> list[Msg]:
     ]
 
 
+INSPVACMP_LENGTH = 34
+
+
+def inspvacmp_pieces(cfg: CanConfig, frame_id: int) -> Msg:
+    """The 8-byte NMEA 2000 fast-packet frames of INSPVACMP as they are on the wire, multiplexed by the
+    frame index (byte 0 bits 0-4); their payload bytes reassemble into INSPVACMP
+    (drive_bus_reassembled.dbc)."""
+    n = frame_count(INSPVACMP_LENGTH)
+    sigs = [
+        Sig("FrameIndex", 0, 5, mux="M", comment="fast-packet frame index (0 = first frame)"),
+        Sig(
+            "SequenceCounter",
+            5,
+            3,
+            comment="fast-packet sequence counter, the same in every frame of one message",
+        ),
+        Sig("TotalLength", 8, 8, mux="m0", comment="payload length of the whole message, bytes (34)"),
+        Sig(
+            "PayloadBytes0_5",
+            16,
+            8 * FIRST_FRAME_BYTES,
+            mux="m0",
+            comment="INSPVACMP payload bytes 0-5 (little endian as a 48-bit number)",
+        ),
+    ]
+    for k in range(1, n):
+        lo = FIRST_FRAME_BYTES + (k - 1) * NEXT_FRAME_BYTES
+        hi = min(lo + NEXT_FRAME_BYTES, INSPVACMP_LENGTH) - 1
+        sigs.append(
+            Sig(
+                f"PayloadBytes{lo}_{hi}",
+                8,
+                8 * (hi - lo + 1),
+                mux=f"m{k}",
+                comment=f"INSPVACMP payload bytes {lo}-{hi}",
+            )
+        )
+    return Msg(
+        "INSPVACMP_FP",
+        frame_id,
+        8,
+        "INS",
+        ["GATEWAY"],
+        sigs,
+        f"INSPVACMP as NMEA 2000 fast-packet frames ({n} frames of 8 bytes, unused bytes 0xFF): reassemble "
+        "the payload bytes by frame index and decode them with INSPVACMP of drive_bus_reassembled.dbc. "
+        f"Source: {SRC_INSPVACMP}.",
+        round(1000 / cfg.ins.inspvacmp_rate_hz),
+        extended=True,
+        attributes={"NmeaFastPacket": 1, "FastPacketPayload": "INSPVACMP"},
+    )
+
+
+def inspvacmp_payload(cfg: CanConfig) -> Msg:
+    """INSPVACMP after fast-packet reassembly: one 34-byte J1939 parameter group (the id of its pieces)."""
+    s = cfg.ins
+    msg = ins_payload_msg(cfg)
+    return Msg(
+        "INSPVACMP",
+        j1939_id(s.inspvacmp_priority, s.inspvacmp_pgn, s.source_address),
+        INSPVACMP_LENGTH,
+        "INS",
+        ["GATEWAY"],
+        msg,
+        "INSPVACMP, compact INS position/velocity/attitude: the 34-byte payload of the NMEA 2000 fast packet "
+        "after reassembly (on the wire: INSPVACMP_FP of drive_bus.dbc). "
+        f"Source: {SRC_INSPVACMP}.",
+        round(1000 / s.inspvacmp_rate_hz),
+        extended=True,
+        frame_format="J1939PG",
+        attributes={"NmeaFastPacket": 1, "FastPacketPieces": "INSPVACMP_FP"},
+    )
+
+
+# VFrameFormat as Vector's DBC files define it (index = value)
+VFRAME_FORMATS = (
+    "StandardCAN",
+    "ExtendedCAN",
+    "reserved",
+    "J1939PG",
+    "reserved",
+    "reserved",
+    "reserved",
+    "reserved",
+    "reserved",
+    "reserved",
+    "reserved",
+    "reserved",
+    "reserved",
+    "reserved",
+    "StandardCAN_FD",
+    "ExtendedCAN_FD",
+)
+# further message attributes: name -> (DBC type definition, default)
+MSG_ATTRIBUTES: dict[str, tuple[str, str | int]] = {
+    "E2E_Profile": ("STRING", ""),
+    "E2E_DataIDMode": ("STRING", ""),
+    "E2E_DataID": ("INT 0 65535", 0),
+    "E2E_CRCOffsetBits": ("INT 0 63", 0),
+    "E2E_CounterOffsetBits": ("INT 0 63", 0),
+    "NmeaFastPacket": ("INT 0 1", 0),
+    "FastPacketPayload": ("STRING", ""),
+    "FastPacketPieces": ("STRING", ""),
+}
+
+
+def _attr(value: str | int) -> str:
+    return f'"{value}"' if isinstance(value, str) else str(value)
+
+
 def render(msgs: list[Msg], nodes: list[str], title: str) -> str:
     out = [
         'VERSION ""',
@@ -465,8 +636,9 @@ def render(msgs: list[Msg], nodes: list[str], title: str) -> str:
         for s in m.signals:
             lo, hi = s.limits()
             sign = "-" if s.signed else "+"
+            mux = f" {s.mux}" if s.mux else ""
             out.append(
-                f" SG_ {s.name} : {s.start}|{s.bits}@1{sign} ({_num(s.scale)},{_num(s.offset)}) "
+                f" SG_ {s.name}{mux} : {s.start}|{s.bits}@1{sign} ({_num(s.scale)},{_num(s.offset)}) "
                 f'[{_num(lo)}|{_num(hi)}] "{s.unit}" {rx}'
             )
         out.append("")
@@ -477,16 +649,24 @@ def render(msgs: list[Msg], nodes: list[str], title: str) -> str:
         for s in m.signals:
             if s.comment:
                 out.append(f'CM_ SG_ {fid} {s.name} "{s.comment}";')
+    used = [a for a in MSG_ATTRIBUTES if any(a in m.attributes for m in msgs)]
     out.append('BA_DEF_ BO_ "GenMsgCycleTime" INT 0 65535;')
-    out.append('BA_DEF_ BO_ "VFrameFormat" ENUM "StandardCAN","ExtendedCAN";')
+    out.append('BA_DEF_ BO_ "VFrameFormat" ENUM ' + ",".join(f'"{f}"' for f in VFRAME_FORMATS) + ";")
+    for a in used:
+        out.append(f'BA_DEF_ BO_ "{a}" {MSG_ATTRIBUTES[a][0]};')
     out.append('BA_DEF_DEF_ "GenMsgCycleTime" 0;')
     out.append('BA_DEF_DEF_ "VFrameFormat" "StandardCAN";')
+    for a in used:
+        out.append(f'BA_DEF_DEF_ "{a}" {_attr(MSG_ATTRIBUTES[a][1])};')
     for m in msgs:
         fid = m.frame_id | 0x80000000 if m.extended else m.frame_id
         if m.cycle_ms:
             out.append(f'BA_ "GenMsgCycleTime" BO_ {fid} {m.cycle_ms};')
-        if m.extended:
-            out.append(f'BA_ "VFrameFormat" BO_ {fid} 1;')
+        fmt = m.frame_format or ("ExtendedCAN" if m.extended else "")
+        if fmt:
+            out.append(f'BA_ "VFrameFormat" BO_ {fid} {VFRAME_FORMATS.index(fmt)};')
+        for a, v in m.attributes.items():
+            out.append(f'BA_ "{a}" BO_ {fid} {_attr(v)};')
     for m in msgs:
         fid = m.frame_id | 0x80000000 if m.extended else m.frame_id
         for s in m.signals:
@@ -515,6 +695,11 @@ def build(cfg: CanConfig) -> dict[str, str]:
     return {
         "drive_bus.dbc": render(
             drive, drive_nodes, "BITNAZA drive bus (can0): drives W1..W4, SPAN INS, gateway."
+        ),
+        "drive_bus_reassembled.dbc": render(
+            [inspvacmp_payload(cfg)],
+            ["GATEWAY", "INS"],
+            "BITNAZA drive bus (can0): NMEA 2000 fast-packet payloads after reassembly (INSPVACMP).",
         ),
         "leg_bus.dbc": render(leg, leg_nodes, "BITNAZA leg bus (can1): 24 electric cylinders."),
     }

@@ -13,6 +13,7 @@ the heartbeat carries them, the predefined connection set of COB-IDs, emergency 
 from __future__ import annotations
 
 import enum
+from dataclasses import dataclass, field
 
 # --------------------------------------------------------------------------------------- CiA 402 states
 
@@ -183,6 +184,121 @@ class EmcyCode(enum.IntEnum):
     NO_ERROR = 0x0000  # "error reset or no error": a fault was cleared
     CONTINUOUS_OVER_CURRENT = 0x2310  # CiA 402
     RPDO_TIMEOUT = 0x8250  # CiA 301: "RPDO timeout"
+
+
+# EMCY error code names (DBC value table of ErrorCode): the CiA 301 generic and communication codes, the
+# CiA 402 codes above. A real drive sends more specific codes of these classes (e.g. 0x2311 .. 0x231F).
+EMCY_CODE_NAMES: dict[int, str] = {
+    0x0000: "no_error",
+    0x1000: "generic_error",
+    0x2000: "current",
+    0x2100: "current_device_input_side",
+    0x2200: "current_inside_the_device",
+    0x2300: "current_device_output_side",
+    EmcyCode.CONTINUOUS_OVER_CURRENT.value: "continuous_over_current",
+    0x3000: "voltage",
+    0x3100: "mains_voltage",
+    0x3200: "voltage_inside_the_device",
+    0x3300: "output_voltage",
+    0x4000: "temperature",
+    0x4100: "ambient_temperature",
+    0x4200: "device_temperature",
+    0x5000: "device_hardware",
+    0x6000: "device_software",
+    0x6100: "internal_software",
+    0x6200: "user_software",
+    0x6300: "data_set",
+    0x7000: "additional_modules",
+    0x8000: "monitoring",
+    0x8100: "communication",
+    0x8110: "can_overrun",
+    0x8120: "can_error_passive",
+    0x8130: "life_guard_or_heartbeat_error",
+    0x8140: "recovered_from_bus_off",
+    0x8150: "can_id_collision",
+    0x8200: "protocol_error",
+    0x8210: "pdo_not_processed_length_error",
+    0x8220: "pdo_length_exceeded",
+    0x8240: "unexpected_sync_data_length",
+    EmcyCode.RPDO_TIMEOUT.value: "rpdo_timeout",
+    0x9000: "external_error",
+    0xF000: "additional_functions",
+    0xFF00: "device_specific",
+}
+
+
+# ------------------------------------------------------------------- statusword / controlword fields
+
+
+@dataclass(frozen=True)
+class WordField:
+    """A named bit field of the statusword or controlword, for the DBC bit signals and their value tables.
+
+    Attributes:
+        name: signal name in the DBC (CamelCase, e.g. ``OperationEnabled``).
+        bit: first bit in the word; length: bits.
+        choices: value table (empty for multi-bit fields whose meaning depends on the mode).
+        comment: what the field means (CiA 402).
+    """
+
+    name: str
+    bit: int
+    length: int = 1
+    choices: dict[int, str] = field(default_factory=dict)
+    comment: str = ""
+
+
+def _flag(name: str, bit: int, off: str, on: str, comment: str) -> WordField:
+    return WordField(name, bit, 1, {0: off, 1: on}, comment)
+
+
+_S = Statusword
+# Statusword 0x6041 (CiA 402 "statusword"): bits 0-3, 5, 6 code the state (STATE_CODING)
+STATUSWORD_FIELDS: tuple[WordField, ...] = (
+    _flag("ReadyToSwitchOn", _S.READY_TO_SWITCH_ON.bit_length() - 1, "no", "ready_to_switch_on", "state bit"),
+    _flag("SwitchedOn", _S.SWITCHED_ON.bit_length() - 1, "no", "switched_on", "state bit"),
+    _flag("OperationEnabled", _S.OPERATION_ENABLED.bit_length() - 1, "no", "operation_enabled", "state bit"),
+    _flag("Fault", _S.FAULT.bit_length() - 1, "no_fault", "fault", "state bit: a fault is present"),
+    _flag("VoltageEnabled", _S.VOLTAGE_ENABLED.bit_length() - 1, "no", "voltage_enabled", "high voltage on"),
+    _flag(
+        "QuickStop",
+        _S.QUICK_STOP.bit_length() - 1,
+        "quick_stop_active",
+        "quick_stop_not_active",
+        "state bit, active low",
+    ),
+    _flag(
+        "SwitchOnDisabled", _S.SWITCH_ON_DISABLED.bit_length() - 1, "no", "switch_on_disabled", "state bit"
+    ),
+    _flag("Warning", _S.WARNING.bit_length() - 1, "no_warning", "warning", "a warning is present"),
+    WordField("ManufacturerBit8", 8, 1, {}, "manufacturer specific"),
+    _flag("Remote", _S.REMOTE.bit_length() - 1, "local", "remote", "1: the controlword is obeyed"),
+    _flag("TargetReached", _S.TARGET_REACHED.bit_length() - 1, "no", "target_reached", "mode specific"),
+    _flag(
+        "InternalLimitActive", _S.INTERNAL_LIMIT.bit_length() - 1, "no", "internal_limit_active", "a limit"
+    ),
+    WordField(
+        "OperationModeSpecific", 12, 2, {}, "bits 12-13, mode specific (CSP/CST: bit 12 follows command)"
+    ),
+    WordField("ManufacturerBits14_15", 14, 2, {}, "manufacturer specific"),
+)
+
+_C = ControlwordBit
+# Controlword 0x6040 (CiA 402 "controlword"): bits 0-3 and 7 give the device control command
+CONTROLWORD_FIELDS: tuple[WordField, ...] = (
+    _flag("SwitchOn", _C.SWITCH_ON.bit_length() - 1, "no", "switch_on", "command bit"),
+    _flag("EnableVoltage", _C.ENABLE_VOLTAGE.bit_length() - 1, "no", "enable_voltage", "command bit"),
+    _flag(
+        "QuickStop", _C.QUICK_STOP.bit_length() - 1, "quick_stop", "no_quick_stop", "command bit, active low"
+    ),
+    _flag("EnableOperation", _C.ENABLE_OPERATION.bit_length() - 1, "no", "enable_operation", "command bit"),
+    WordField("OperationModeSpecific", 4, 3, {}, "bits 4-6, mode specific"),
+    _flag("FaultReset", _C.FAULT_RESET.bit_length() - 1, "no", "fault_reset", "rising edge resets a fault"),
+    _flag("Halt", 8, "no", "halt", "stop the motion (mode specific)"),
+    WordField("OperationModeSpecific9", 9, 1, {}, "mode specific"),
+    WordField("Reserved10", 10, 1, {}, "reserved"),
+    WordField("ManufacturerBits11_15", 11, 5, {}, "manufacturer specific"),
+)
 
 
 # ------------------------------------------------------------------------------------- CiA 301 COB-IDs

@@ -169,6 +169,43 @@ def j1939_fields(can_id: int) -> tuple[int, int, int]:
     return priority, pgn, can_id & 0xFF
 
 
+WORD_PREFIXES = {"SW": "Statusword", "CW": "Controlword"}  # DBC bit signals SW_* / CW_* -> 16-bit word
+
+
+def codec_view(message: Any) -> Any:
+    """The message as the codec works on it: the CiA 402 statusword / controlword bit signals (``SW_*``,
+    ``CW_*``, which the DBC files carry with value tables for other tools) joined back into one 16-bit
+    ``Statusword`` / ``Controlword`` signal at the same place; other messages unchanged.
+
+    ValueError when the bit signals do not cover 16 contiguous bits exactly.
+    """
+    groups: dict[str, list[Any]] = {}
+    rest = []
+    for sig in message.signals:
+        prefix = sig.name.split("_", 1)[0]
+        if prefix in WORD_PREFIXES and "_" in sig.name:
+            groups.setdefault(prefix, []).append(sig)
+        else:
+            rest.append(sig)
+    if not groups:
+        return message
+    signals = list(rest)
+    for prefix, bits in groups.items():
+        start = min(b.start for b in bits)
+        covered = sorted(b.start + i for b in bits for i in range(b.length))
+        if covered != list(range(start, start + 16)) or any(b.byte_order != "little_endian" for b in bits):
+            raise ValueError(f"DBC message {message.name}: the {prefix}_* bits do not make one 16-bit word")
+        signals.append(cantools.database.can.Signal(WORD_PREFIXES[prefix], start, 16))
+    return cantools.database.can.Message(
+        frame_id=message.frame_id,
+        name=message.name,
+        length=message.length,
+        signals=sorted(signals, key=lambda sig: sig.start),
+        is_extended_frame=message.is_extended_frame,
+        strict=True,
+    )
+
+
 def load_dbc_messages(folder: Path | None = None) -> dict[str, Any]:
     """All messages of ``folder/*.dbc`` by name (first definition wins)."""
     folder = Path(folder) if folder is not None else dbc_dir()
@@ -193,7 +230,7 @@ class Codec:
         missing = [t for t in TEMPLATES if t not in msgs]
         if missing:
             raise ValueError(f"DBC files lack the template message(s) {missing}")
-        self._lay = {t: _Layout(msgs[t]) for t in TEMPLATES}
+        self._lay = {t: _Layout(codec_view(msgs[t])) for t in TEMPLATES}
         self._check_layouts()
         self._routes: dict[str, dict[int, _Route]] = {name: {} for name in cfg.buses}
         self._ext: dict[str, dict[int, str]] = {name: {} for name in cfg.buses}

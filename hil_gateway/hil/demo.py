@@ -91,10 +91,10 @@ def free_tcp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _recorder(path: Path):
-    from hil_gateway.traces.record import TraceRecorder
+def _recorder(path: Path, can_cfg: Any):
+    from hil_gateway.traces.record import gateway_trace_recorder
 
-    return TraceRecorder(path)
+    return gateway_trace_recorder(path, can_cfg)  # with its bus map (TRACE.buses.json), docs/traces.md
 
 
 @dataclass
@@ -142,7 +142,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     with ExitStack() as stack:
         recorder = None
         if opts.trace:
-            recorder = _recorder(out / TRACE_NAME)
+            recorder = _recorder(out / TRACE_NAME, can_cfg)
             stack.callback(recorder.stop)
         side: PlantSide | None = None
         proc: subprocess.Popen | None = None
