@@ -1,4 +1,4 @@
-"""``hil-gateway record``: record every frame of one or two buses into a trace file."""
+"""``hil-gateway record``: record every frame of one or two buses into a trace file, with its bus map."""
 
 from __future__ import annotations
 
@@ -10,8 +10,10 @@ import threading
 import can
 
 from hil_gateway.commands.common import bus_spec_arg
+from hil_gateway.traces.busmap import BusMap, Wire, dbc_files_of, gateway_sent_ids, wires_of_config
 from hil_gateway.traces.busspec import BusSpec
-from hil_gateway.traces.record import TraceRecorder, record
+from hil_gateway.traces.record import TraceRecorder, record, record_socketcan
+from hil_gateway.traces.socketcan_rx import SocketcanReader
 
 HELP = "record every frame of one or two CAN buses into a trace (.blf .asc .log .trc .csv ...)"
 
@@ -20,14 +22,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bus",
         action="append",
-        type=bus_spec_arg(),
-        metavar="[IFACE:]CHANNEL",
+        type=bus_spec_arg(allow_routing=True),
+        metavar="[BUS=][IFACE:]CHANNEL",
         help="bus to record (repeat once for a second bus); default interface socketcan, e.g. can0, "
-        "socketcan:can1, virtual:bench0, pcan:PCAN_USBBUS1,bitrate=1000000",
+        "drive=socketcan:vcan0, virtual:bench0, pcan:PCAN_USBBUS1,bitrate=1000000. BUS= names the "
+        "configured bus it is (for the trace's bus map; default: the bus whose configured channel it is)",
     )
     parser.add_argument(
         "--config",
-        help="instead of --bus: record every bus configured in this gateway.toml ([can.buses.*], each once)",
+        help="gateway.toml: without --bus, record every bus configured there ([can.buses.*], each wire "
+        "once); its bus names, node ids and DBC files go into the bus map (default: the shipped one)",
     )
     parser.add_argument("-o", "--output", required=True, help="trace file; its extension picks the format")
     parser.add_argument(
@@ -36,74 +40,129 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=0,
         help="rotate the file when it reaches this size, bytes (0: never)",
     )
+    parser.add_argument(
+        "--rcvbuf",
+        type=int,
+        default=None,
+        metavar="BYTES",
+        help="socketcan: receive buffer to ask the kernel for, bytes (as candump -r; default: the system's)",
+    )
     parser.add_argument("--duration", type=float, default=None, help="stop after this long, s")
     parser.add_argument("--count", type=int, default=None, help="stop after about this many frames")
 
 
-def _config_buses(path: str) -> list[BusSpec]:
-    """One BusSpec per distinct configured wire (interface + channel)."""
-    from hil_gateway.can.config import load_can_config
-
-    cfg = load_can_config(path)
+def _config_buses(cfg) -> list[BusSpec]:
+    """One BusSpec per distinct configured wire (interface + channel), named by its first bus."""
     specs = []
     for _key, names in cfg.physical_buses().items():
         b = cfg.buses[names[0]]
         options = dict(b.kwargs)
         if b.interface != "socketcan":
             options.setdefault("bitrate", b.bitrate)
-        specs.append(BusSpec(interface=b.interface, channel=str(b.channel), options=options))
+        specs.append(
+            BusSpec(interface=b.interface, channel=str(b.channel), options=options, recorded=names[0])
+        )
     return specs
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.config and args.bus:
-        print("record: give either --bus or --config, not both", file=sys.stderr)
-        return 2
-    if args.config:
-        from hil_gateway.can.config import ConfigError
+def bus_map_for(specs: list[BusSpec], cfg, from_config: bool) -> tuple[BusMap, list[str]]:
+    """The trace's bus map for the recorded specs, and warnings for channels no configured bus names."""
+    if from_config:
+        return BusMap(wires=tuple(wires_of_config(cfg))), []
+    wires, warnings = [], []
+    for spec in specs:
+        if spec.recorded is not None:
+            if spec.recorded not in cfg.buses:
+                raise ValueError(
+                    f"--bus {spec}: no configured bus {spec.recorded!r} (configured: {', '.join(cfg.buses)})"
+                )
+            names = list(cfg.aliases(spec.recorded))
+        else:
+            names = [n for n, b in cfg.buses.items() if str(b.channel) == spec.channel]
+            if not names:
+                warnings.append(
+                    f"channel {spec.channel} is no configured bus: the trace's bus map leaves it unnamed "
+                    f"(name it: --bus BUS={spec.interface}:{spec.channel}, BUS one of {', '.join(cfg.buses)})"
+                )
+        dbc = tuple(dict.fromkeys(f for n in names for f in dbc_files_of(cfg, n)))
+        wires.append(Wire(None, tuple(names), dbc, spec.interface, spec.channel))
+    return BusMap(wires=tuple(wires)), warnings
 
-        try:
-            args.bus = _config_buses(args.config)
-        except ConfigError as exc:
-            print(f"record: {exc}", file=sys.stderr)
-            return 2
-    if not args.bus:
+
+def run(args: argparse.Namespace) -> int:
+    from hil_gateway.can.config import ConfigError, load_can_config
+
+    try:
+        cfg = load_can_config(args.config)
+    except ConfigError as exc:
+        print(f"record: {exc}", file=sys.stderr)
+        return 2
+    from_config = not args.bus
+    if from_config and args.config is None:
         print(
             "record: say which bus to record: --bus CHANNEL (up to two) or --config gateway.toml",
             file=sys.stderr,
         )
         return 2
-    if len(args.bus) > 2:
+    specs = _config_buses(cfg) if from_config else list(args.bus)
+    if len(specs) > 2:
         print("record: at most two buses", file=sys.stderr)
         return 2
     try:
-        recorder = TraceRecorder(args.output, max_bytes=args.max_bytes)
+        bus_map, warnings = bus_map_for(specs, cfg, from_config)
+        recorder = TraceRecorder(
+            args.output, max_bytes=args.max_bytes, bus_map=bus_map, sent_ids=gateway_sent_ids(cfg)
+        )
     except (ValueError, OSError) as exc:
         print(f"record: {exc}", file=sys.stderr)
         return 2
+    for w in warnings:
+        print(f"record: warning: {w}", file=sys.stderr)
+    raw = all(spec.interface == "socketcan" and not spec.options for spec in specs)
     buses: list[can.BusABC] = []
+    reader: SocketcanReader | None = None
     try:
-        for spec in args.bus:
-            try:
-                buses.append(spec.open())
-            except (can.CanError, OSError, ValueError) as exc:
-                print(f"record: cannot open bus {spec}: {exc}", file=sys.stderr)
-                recorder.stop()
-                return 1
+        try:
+            if raw:
+                reader = SocketcanReader([spec.channel for spec in specs], rcvbuf_bytes=args.rcvbuf)
+            else:
+                for spec in specs:
+                    buses.append(spec.open())
+        except (can.CanError, OSError, ValueError) as exc:
+            print(f"record: cannot open bus {' + '.join(str(s) for s in specs)}: {exc}", file=sys.stderr)
+            recorder.stop()
+            return 1
         stop = threading.Event()
         previous = {}
         if threading.current_thread() is threading.main_thread():
             previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
-        names = " + ".join(str(s) for s in args.bus)
+        names = " + ".join(str(s) for s in specs)
         print(f"recording {names} into {args.output} (Ctrl-C to stop)", file=sys.stderr)
         try:
-            n = record(buses, recorder, stop, duration_s=args.duration, max_frames=args.count)
+            if reader is not None:
+                n = record_socketcan(reader, recorder, stop, duration_s=args.duration, max_frames=args.count)
+            else:
+                n = record(buses, recorder, stop, duration_s=args.duration, max_frames=args.count)
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)
         rotated = f", rotated {recorder.rollover_count} times" if recorder.rollover_count else ""
-        print(f"recorded {n} frames into {args.output}{rotated}", file=sys.stderr)
+        if reader is None:
+            drops = "kernel drops: not known on this interface (SO_RXQ_OVFL is socketcan only)"
+        else:
+            drops = f"kernel dropped {reader.total_dropped} frames (SO_RXQ_OVFL)"
+        print(f"recorded {n} frames into {args.output}{rotated}; {drops}", file=sys.stderr)
+        if reader is not None and reader.total_dropped:
+            per = ", ".join(f"{ch} {k}" for ch, k in reader.dropped.items())
+            print(
+                f"record: {reader.total_dropped} frames were lost before the recorder read them ({per}): "
+                "the trace is incomplete (a larger --rcvbuf, or less load on this machine)",
+                file=sys.stderr,
+            )
+            return 1
         return 0
     finally:
+        if reader is not None:
+            reader.close()
         for bus in buses:
             bus.shutdown()

@@ -2,23 +2,33 @@
 
 Frame k is sent at the absolute deadline ``t_start + (ts_k - ts_0) / speed`` on the monotonic clock
 (no drift accumulates from sleep overshoot: every deadline is computed from the start, not from the
-previous frame). A frame whose deadline has already passed is sent at once; ``late_max_s`` reports
-the worst lateness.
+previous frame). After each sleep every frame that is due is sent back to back (a burst of a control
+cycle goes out together, as canplayer sends all frames up to "now"); frames are read and prepared in
+blocks ahead of their deadlines, not between the sends of a burst. On ``socketcan`` a frame is prepared
+as the kernel's ``struct can_frame`` once and written to the bus's socket directly (no per-frame
+Message copy or select). A frame whose deadline has already passed is sent at once; ``late_max_s``
+reports the worst lateness.
 """
 
 from __future__ import annotations
 
+import errno
+import itertools
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import can
+from can.interfaces.socketcan.socketcan import SocketcanBus, build_can_frame
 from can.util import channel2int
 
 from hil_gateway.can.cia402 import COB_NMT, COB_SYNC, emcy_id, heartbeat_id, rpdo_id, tpdo_id
 from hil_gateway.traces.progress import Progress
 
 SEND_TIMEOUT_S = 0.1  # a full transmit queue gets this long to drain before the frame counts as refused, s
+READ_AHEAD = 256  # frames read and prepared ahead of the one being sent
+IDLE_READ_S = 0.002  # with at least this long to the next deadline, read ahead while waiting, s
 
 
 @dataclass
@@ -111,6 +121,44 @@ def _copy_for_send(msg: can.Message) -> can.Message:
     )
 
 
+class _Sender:
+    """Sends prepared frames on one bus: raw ``struct can_frame`` bytes on socketcan, Messages elsewhere."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        sock = getattr(bus, "socket", None) if isinstance(bus, SocketcanBus) else None
+        self.sock = sock
+
+    def prepare(self, msg: can.Message) -> object:
+        out = _copy_for_send(msg)
+        return build_can_frame(out) if self.sock is not None else out
+
+    def send(self, item: object, clock: Callable[[], float], sleep: Callable[[float], None]) -> None:
+        if self.sock is None:
+            self.bus.send(item, timeout=SEND_TIMEOUT_S)  # type: ignore[arg-type]
+            return
+        end = None
+        while True:
+            try:
+                self.sock.send(item)  # type: ignore[arg-type]
+                return
+            except OSError as exc:  # a full transmit queue: wait for it to drain, as python-can does
+                if exc.errno not in (errno.ENOBUFS, errno.EAGAIN):
+                    raise can.CanOperationError(f"Failed to transmit: {exc.strerror}", exc.errno) from exc
+                now = clock()
+                end = now + SEND_TIMEOUT_S if end is None else end
+                if now >= end:
+                    raise can.CanOperationError("Failed to transmit: transmit queue full", exc.errno) from exc
+                sleep(0.0002)
+
+
+@dataclass
+class _Due:
+    offset_s: float  # recorded time since the first sent frame, s (before the speed factor)
+    sender: _Sender
+    item: object
+
+
 def play(
     messages: Iterable[can.Message],
     route: Callable[[can.Message], can.BusABC | None],
@@ -128,50 +176,76 @@ def play(
     Args:
         timing: False ignores timestamps and sends back to back with ``gap_s`` between frames (s).
         keep: filter; frames for which it returns False are skipped (their time still passes).
-        should_stop: polled before each frame (Ctrl-C handling).
+        should_stop: polled before each burst of due frames (Ctrl-C handling).
     """
     if speed <= 0:
         raise ValueError(f"speed must be > 0, got {speed}")
     stats = PlayStats()
-    t_begin = t_start = clock()
-    ts0 = 0.0
+    senders: dict[int, _Sender] = {}
+    source: Iterator[can.Message] = iter(messages)
+    queue: deque[_Due] = deque()
+    exhausted = False
+    ts0: float | None = None
     n_scheduled = 0
-    for msg in messages:
-        if should_stop():
-            break
-        if progress is not None:
-            progress.update()
-        if msg.is_error_frame:
-            stats.not_sendable += 1
-            continue
-        if keep is not None and not keep(msg):
-            stats.filtered += 1
-            continue
-        bus = route(msg)
-        if bus is None:
-            stats.unrouted += 1
-            continue
-        out = _copy_for_send(msg)
-        if n_scheduled == 0:
-            # the time line starts at the first frame sent (reading the trace's first block takes time)
-            t_start = clock()
-            ts0 = msg.timestamp
-        if timing:
-            deadline = t_start + (msg.timestamp - ts0) / speed
-        else:
-            deadline = t_start + n_scheduled * gap_s
-        n_scheduled += 1
-        wait = deadline - clock()
+
+    def read_ahead(limit: int) -> None:
+        """Read and prepare up to ``limit`` more frames that will be sent."""
+        nonlocal exhausted, ts0, n_scheduled
+        consumed = 0
+        for msg in itertools.islice(source, limit):
+            consumed += 1
+            if progress is not None:
+                progress.update()
+            if msg.is_error_frame:
+                stats.not_sendable += 1
+                continue
+            if keep is not None and not keep(msg):
+                stats.filtered += 1
+                continue
+            bus = route(msg)
+            if bus is None:
+                stats.unrouted += 1
+                continue
+            sender = senders.get(id(bus))
+            if sender is None:
+                sender = senders[id(bus)] = _Sender(bus)
+            if ts0 is None:
+                ts0 = msg.timestamp
+            offset = (msg.timestamp - ts0) / speed if timing else n_scheduled * gap_s
+            n_scheduled += 1
+            queue.append(_Due(offset, sender, sender.prepare(msg)))
+        if consumed < limit:
+            exhausted = True
+
+    t_begin = clock()
+    read_ahead(READ_AHEAD)  # the time line starts at the first frame sent, after its first block is read
+    t_start = clock()
+    while queue and not should_stop():
+        now = clock()
+        wait = t_start + queue[0].offset_s - now
         if wait > 0:
+            if wait > IDLE_READ_S and not exhausted and len(queue) < READ_AHEAD:
+                read_ahead(READ_AHEAD - len(queue))  # use the idle time; the next deadline still stands
+                continue
             sleep(wait)
-        late = clock() - deadline
-        stats.late_max_s = max(stats.late_max_s, late)
-        try:
-            bus.send(out, timeout=SEND_TIMEOUT_S)
-            stats.sent += 1
-        except (can.CanError, OSError) as exc:
-            reason = f"{type(exc).__name__}: {exc}"
-            stats.send_errors[reason] = stats.send_errors.get(reason, 0) + 1
+            now = clock()
+        # every frame that is due now goes out back to back
+        while queue:
+            due = queue[0]
+            deadline = t_start + due.offset_s
+            if deadline > now:
+                break
+            queue.popleft()
+            stats.late_max_s = max(stats.late_max_s, now - deadline)
+            try:
+                due.sender.send(due.item, clock, sleep)
+                stats.sent += 1
+            except (can.CanError, OSError) as exc:
+                reason = f"{type(exc).__name__}: {exc}"
+                stats.send_errors[reason] = stats.send_errors.get(reason, 0) + 1
+            now = clock()
+        if not queue and not exhausted:
+            read_ahead(READ_AHEAD)
     stats.duration_s = clock() - t_begin
     return stats
 

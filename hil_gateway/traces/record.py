@@ -69,6 +69,8 @@ class TraceRecorder(can.Listener):
             inside ``.asc``/``.trc``/``.db`` files. Frames arrive with a bus name or a device channel.
         sent_ids: standard CAN ids of the frames "we" send (the gateway's); given, each frame's direction
             flag is set from it (T for those ids, R for the rest) instead of what the interface said.
+        name_by: in formats that keep channel names (``.log``): ``"device"`` writes the wire's device
+            channel (``vcan0``), ``"bus"`` its first bus name (``drive``).
 
     Use it with ``can.Notifier(bus_or_buses, [recorder])`` or call :meth:`on_message_received` yourself.
     It is thread-safe (a Notifier on two buses calls it from two threads). ``stop()`` flushes and
@@ -85,8 +87,12 @@ class TraceRecorder(can.Listener):
         max_bytes: int | None = None,
         bus_map: BusMap | None = None,
         sent_ids: frozenset[int] | None = None,
+        name_by: str = "device",
     ) -> None:
         self.path = pathlib.Path(path)
+        if name_by not in ("device", "bus"):
+            raise ValueError(f"name_by must be 'device' or 'bus', got {name_by!r}")
+        self.name_by = name_by
         self.max_bytes = int(max_bytes or 0)
         if self.max_bytes < 0:
             raise ValueError(f"max_bytes must be >= 0, got {max_bytes}")
@@ -140,9 +146,9 @@ class TraceRecorder(can.Listener):
             return None
         if self._channel_kind == "number":
             return k
-        if wire.device_channel and wire.interface not in (None, "virtual"):
-            return wire.device_channel
-        return wire.buses[0] if wire.buses else incoming
+        if self.name_by == "bus" and wire.buses:
+            return wire.buses[0]
+        return wire.device_channel or (wire.buses[0] if wire.buses else incoming)
 
     def _add_wire(self, wire: Wire, incoming: str | None = None) -> int:
         k = len(self._wires)
@@ -268,12 +274,16 @@ class TraceRecorder(can.Listener):
 
 def gateway_trace_recorder(path: str | pathlib.Path, can_cfg: CanConfig, max_bytes: int | None = None):
     """A :class:`TraceRecorder` for a gateway run on ``can_cfg``: the bus map of its wires (bus names, DBC
-    files) kept with the trace, and the direction flag from the gateway's point of view (T: its frames)."""
+    files) kept with the trace, and the direction flag from the gateway's point of view (T: its frames).
+    Channel names in ``.log``: the device channel (``vcan0``); on in-process ``virtual`` buses the bus
+    name (``drive``)."""
+    wires = wires_of_config(can_cfg)
     return TraceRecorder(
         path,
         max_bytes=max_bytes,
-        bus_map=BusMap(wires=tuple(wires_of_config(can_cfg))),
+        bus_map=BusMap(wires=tuple(wires)),
         sent_ids=gateway_sent_ids(can_cfg),
+        name_by="bus" if all(w.interface == "virtual" for w in wires) else "device",
     )
 
 
@@ -301,5 +311,39 @@ def record(
             stop.wait(poll_s if t_end is None else max(0.0, min(poll_s, t_end - time.monotonic())))
     finally:
         notifier.stop()
+        recorder.stop()
+    return recorder.frames_written
+
+
+def record_socketcan(
+    reader,
+    recorder: TraceRecorder,
+    stop: threading.Event,
+    duration_s: float | None = None,
+    max_frames: int | None = None,
+    poll_s: float = 0.05,
+) -> int:
+    """As :func:`record`, from a :class:`hil_gateway.traces.socketcan_rx.SocketcanReader` in this thread
+    (no Notifier threads); the kernel's drop count goes into ``recorder.kernel_dropped`` (and so into the
+    trace's bus map). Frames read together from two interfaces are written in time stamp order."""
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            if t_end is not None and now >= t_end:
+                break
+            if max_frames is not None and recorder.frames_written >= max_frames:
+                break
+            wait = poll_s if t_end is None else max(0.0, min(poll_s, t_end - now))
+            msgs = reader.read(wait)
+            if len(reader.channels) > 1:
+                msgs.sort(key=lambda m: m.timestamp)
+            for m in msgs:
+                recorder.on_message_received(m)
+            recorder.kernel_dropped = reader.total_dropped
+        for m in reader.read(0.0):  # what is already queued when asked to stop
+            recorder.on_message_received(m)
+        recorder.kernel_dropped = reader.total_dropped
+    finally:
         recorder.stop()
     return recorder.frames_written

@@ -16,7 +16,9 @@ What :func:`read_trace` evens out between the formats (docs/traces.md "Trace for
 
 from __future__ import annotations
 
+import gc
 import pathlib
+import sys
 from collections.abc import Iterator
 
 import can
@@ -76,6 +78,7 @@ def read_trace(path: str | pathlib.Path, bus_map: BusMap | None | bool = True) -
     bmap = trace_bus_map(p) if bus_map is True else (bus_map or None)
     one_based = suffix == ".trc"
     n = 0
+    failed: BaseException | None = None
     try:
         reader, origin = _reader(p, suffix, bmap)
         with reader:
@@ -89,11 +92,29 @@ def read_trace(path: str | pathlib.Path, bus_map: BusMap | None | bool = True) -
     except TraceError:
         raise
     except Exception as exc:  # noqa: BLE001 - any parser failure (struct.error, zlib.error, ...) is one line
-        what = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise TraceError(
+        failed = exc
+    if failed is not None:
+        what = str(failed).strip().splitlines()[0] if str(failed).strip() else ""
+        message = (
             f"{p.name}: cannot parse the trace after frame {n} (corrupt or not a {suffix} file): "
-            f"{type(exc).__name__}{': ' + what if what else ''}"
-        ) from None
+            f"{type(failed).__name__}{': ' + what if what else ''}"
+        )
+        _release_quietly(failed)
+        del failed
+        raise TraceError(message)
+
+
+def _release_quietly(exc: BaseException) -> None:
+    """Drop what a failed reader left behind (asammdf's half-built MDF object complains from ``__del__``
+    when it is collected): its traceback is cleared with the unraisable-exception hook silenced."""
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda _unraisable: None
+    try:
+        exc.__traceback__ = None  # the frames of the failed reader, and what they hold, go with it
+        exc.__context__ = None
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
 
 
 def count_frames(path: str | pathlib.Path) -> int:
