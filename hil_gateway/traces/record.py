@@ -340,10 +340,12 @@ def record_socketcan(
                 msgs.sort(key=lambda m: m.timestamp)
             for m in msgs:
                 recorder.on_message_received(m)
+            if not msgs:
+                reader.poll_drops()
             recorder.kernel_dropped = reader.total_dropped
         for m in reader.read(0.0):  # what is already queued when asked to stop
             recorder.on_message_received(m)
-        recorder.kernel_dropped = reader.total_dropped
+        recorder.kernel_dropped = reader.poll_drops()
     finally:
         recorder.stop()
     return recorder.frames_written

@@ -4,7 +4,9 @@ python-can's socketcan bus does not ask for ``SO_RXQ_OVFL``, so a recorder on it
 frames the kernel dropped because its receive queue was full (``candump -d`` reports them). This reader
 opens one raw CAN socket per interface as candump does: ``SO_TIMESTAMPNS`` (receive time, ns),
 ``SO_RXQ_OVFL`` (every ``recvmsg`` carries the socket's drop count since it was opened), CAN FD frames
-accepted, an optional larger ``SO_RCVBUF``. Linux only.
+accepted, an optional larger ``SO_RCVBUF``. Frames dropped after the last frame that was queued are not
+reported by ``SO_RXQ_OVFL`` until another frame arrives; :meth:`SocketcanReader.poll_drops` reads the same
+counter (``sk_drops``) directly with ``SO_MEMINFO``. Linux only.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ import can
 
 SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # include/uapi/asm-generic/socket.h
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)  # Linux >= 4.12: u32 sk_meminfo[], drops at index 8
+SK_MEMINFO_VARS, SK_MEMINFO_DROPS = 9, 8
 CAN_RAW = getattr(socket, "CAN_RAW", 1)
 SOL_CAN_RAW = getattr(socket, "SOL_CAN_RAW", 101)
 CAN_RAW_FD_FRAMES = getattr(socket, "CAN_RAW_FD_FRAMES", 5)
@@ -89,6 +93,19 @@ class SocketcanReader:
     @property
     def total_dropped(self) -> int:
         return sum(self.dropped.values())
+
+    def poll_drops(self) -> int:
+        """Read each socket's drop counter now (``SO_MEMINFO``; kernels without it: the ``SO_RXQ_OVFL``
+        values seen so far stay); returns the total."""
+        for s, ch in self._socks:
+            try:
+                raw = s.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * SK_MEMINFO_VARS)
+            except OSError:
+                continue
+            if len(raw) >= 4 * SK_MEMINFO_VARS:
+                drops = struct.unpack_from(f"@{SK_MEMINFO_VARS}I", raw)[SK_MEMINFO_DROPS]
+                self.dropped[ch] = max(self.dropped[ch], drops)
+        return self.total_dropped
 
     def rcvbuf_bytes(self) -> dict[str, int]:
         """The receive buffer each socket got, bytes (as the kernel reports it)."""

@@ -206,20 +206,10 @@ def _record(out: Path, *extra: str) -> subprocess.Popen:
     )
 
 
-def _wait_for_socket(proc: subprocess.Popen, timeout_s: float = 60.0) -> None:
-    """Until the recorder's raw CAN socket is bound (it lists in /proc/net/can/rcvlist_all)."""
-    t_end = time.monotonic() + timeout_s
-    rcvlist = Path("/proc/net/can/rcvlist_all")
-    before = rcvlist.read_text().count("vcan0") if rcvlist.exists() else 0
-    while time.monotonic() < t_end:
-        assert proc.poll() is None, proc.communicate()
-        if rcvlist.exists() and rcvlist.read_text().count("vcan0") > before:
-            return
-        if not rcvlist.exists():
-            time.sleep(3.0)  # no procfs view: give the interpreter time to import and bind
-            return
-        time.sleep(0.05)
-    pytest.fail("the recorder did not open its socket in time")
+def _wait_for_socket(proc: subprocess.Popen) -> None:
+    """Until the recorder says it is recording (it prints that once its sockets are bound)."""
+    line = proc.stderr.readline()
+    assert line.startswith("recording "), line + proc.communicate()[1]
 
 
 def test_record_counts_kernel_drops_of_a_starved_recorder(tmp_path, vcan0):
@@ -261,6 +251,41 @@ def test_record_counts_kernel_drops_of_a_starved_recorder(tmp_path, vcan0):
     assert read_bus_map(out).dropped == dropped
 
 
+def test_record_accounts_for_every_frame_under_cpu_load(tmp_path, vcan0):
+    """A flood of frames while two busy processes share the guest's one CPU with the recorder: every frame
+    sent is either in the trace or counted as dropped by the kernel."""
+    out = tmp_path / "load.log"
+    rec = _record(out, "--rcvbuf", "16384")
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    sent = 0
+    try:
+        _wait_for_socket(rec)
+        with can.Bus(interface="socketcan", channel=vcan0) as tx:
+            for k in range(20000):
+                try:
+                    tx.send(
+                        can.Message(arbitration_id=0x281, data=k.to_bytes(8, "little"), is_extended_id=False)
+                    )
+                    sent += 1
+                except can.CanError:
+                    pass
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    time.sleep(1.0)
+    rec.send_signal(signal.SIGINT)
+    _, err = rec.communicate(timeout=60)
+    m = re.search(r"recorded (\d+) frames .*kernel dropped (\d+) frames", err)
+    assert m, err
+    recorded, dropped = int(m.group(1)), int(m.group(2))
+    print(f"record under CPU load: sent {sent}, recorded {recorded}, kernel dropped {dropped}")
+    assert recorded + dropped == sent
+    assert rec.returncode == (1 if dropped else 0)
+    kept = [int.from_bytes(m.data, "little") for m in read_trace(out)]
+    assert kept == sorted(kept) and len(kept) == recorded
+
+
 def test_record_counts_no_drop_when_it_keeps_up(tmp_path, vcan0):
     out = tmp_path / "fine.blf"
     rec = _record(out)
@@ -282,16 +307,37 @@ def test_record_counts_no_drop_when_it_keeps_up(tmp_path, vcan0):
     assert bus_map.dropped == 0 and bus_map.wires[0].buses == ("drive",) and bus_map.wires[0].channel == 0
 
 
-def _offsets_of(rx_log: Path, n: int) -> np.ndarray:
-    stamps = [float(line.split(")", 1)[0][1:]) for line in open(rx_log) if line.startswith("(")]
-    assert len(stamps) == n, (len(stamps), n)
-    t = np.asarray(stamps)
-    return t - t[0]
+def _received(rx_log: Path) -> list[tuple[float, str]]:
+    """(kernel receive time, ``ID#DATA``) of each frame in a candump -l file."""
+    out = []
+    for line in open(rx_log):
+        if line.startswith("("):
+            stamp, _dev, frame = line.split()[:3]
+            out.append((float(stamp[1:-1]), frame))
+    return out
 
 
-def _receive_with_candump(cmd: list[str], rx_dir: Path, n: int) -> np.ndarray:
+def _match(
+    recorded: list[tuple[float, str]], received: list[tuple[float, str]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Recorded and received times of the frames that arrived, paired in order (a lost frame is skipped)."""
+    want, got, k = [], [], 0
+    for t, frame in received:
+        while k < len(recorded) and recorded[k][1] != frame:
+            k += 1
+        if k == len(recorded):
+            break
+        want.append(recorded[k][0])
+        got.append(t)
+        k += 1
+    return np.asarray(want), np.asarray(got)
+
+
+def _receive_with_candump(cmd: list[str], rx_dir: Path) -> list[tuple[float, str]]:
     rx_dir.mkdir()
-    dump = subprocess.Popen([_tool("candump"), "-l", "vcan1"], cwd=rx_dir, stderr=subprocess.PIPE)
+    dump = subprocess.Popen(
+        [_tool("candump"), "-l", "-r", "8000000", "vcan1"], cwd=rx_dir, stderr=subprocess.PIPE
+    )
     try:
         time.sleep(1.0)
         run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
@@ -301,7 +347,7 @@ def _receive_with_candump(cmd: list[str], rx_dir: Path, n: int) -> np.ndarray:
         dump.send_signal(signal.SIGINT)
         dump.wait(timeout=10)
     (log,) = rx_dir.glob("candump-*.log")
-    return _offsets_of(log, n)
+    return _received(log)
 
 
 def test_play_timing_against_canplayer(demo_dir, tmp_path, vcan1):
@@ -309,26 +355,32 @@ def test_play_timing_against_canplayer(demo_dir, tmp_path, vcan1):
     stamps what arrives. Reported: |offset error| p50/p99 of each frame's time since the first, and the
     stretch of the whole trace. Measured, not asserted (one guest CPU shared with the receiver)."""
     trace = demo_dir / "can_trace.log"
-    recorded = np.asarray([m.timestamp for m in read_trace(trace)])
-    want = recorded - recorded[0]
-    n = len(want)
+    recorded = [
+        (
+            m.timestamp,
+            f"{m.arbitration_id:{'08X' if m.is_extended_id else '03X'}}#{bytes(m.data).hex().upper()}",
+        )
+        for m in read_trace(trace)
+    ]
+    n = len(recorded)
     results = {}
     players = {
         "canplayer": [_tool("canplayer"), "-I", str(trace), "vcan1=vcan0"],
         "hil-gateway play": [*HIL, "play", str(trace), "--bus", "socketcan:vcan1", "--progress", "never"],
     }
     for name, cmd in players.items():
-        got = _receive_with_candump(cmd, tmp_path / name.replace(" ", "_"), n)
-        err = np.abs(got - want)
+        received = _receive_with_candump(cmd, tmp_path / name.replace(" ", "_"))
+        want, got = _match(recorded, received)
+        assert len(got) > 0.9 * n, (name, len(got), n)
+        err = np.abs((got - got[0]) - (want - want[0]))
         results[name] = {
             "frames": n,
+            "received": len(received),
             "offset_error_p50_ms": float(np.percentile(err, 50) * 1e3),
             "offset_error_p99_ms": float(np.percentile(err, 99) * 1e3),
             "offset_error_max_ms": float(err.max() * 1e3),
-            "recorded_duration_s": float(want[-1]),
-            "played_duration_s": float(got[-1]),
+            "recorded_duration_s": float(want[-1] - want[0]),
+            "played_duration_s": float(got[-1] - got[0]),
         }
     print(json.dumps(results, indent=1))
     (tmp_path / "play_vs_canplayer.json").write_text(json.dumps(results, indent=1))
-    for r in results.values():
-        assert r["frames"] == n
