@@ -2,6 +2,8 @@
 
 Modules (docs/traces.md):
     record: :class:`TraceRecorder`, a python-can Listener writing any python-can format with rotation.
+    busmap: the bus mapping (channel -> bus names -> DBC files) every trace keeps with it.
+    socketcan_rx: raw SocketCAN reception with receive time stamps and the kernel's drop count.
     tracefile: reading traces (every python-can format, candump -l, can.logger output) with clear errors.
     busspec: ``--bus [RECORDED=][IFACE:]CHANNEL`` command-line bus specifications.
     play: put a trace back on a bus with its original timing (monotonic clock), like ``canplayer``.

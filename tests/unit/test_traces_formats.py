@@ -26,7 +26,24 @@ from hil_gateway.traces.decode import ChannelMap, TraceDecoder, decode_trace
 from hil_gateway.traces.record import gateway_trace_recorder
 from hil_gateway.traces.tracefile import TraceError, read_trace
 
-CHANNEL_FORMATS = [".log", ".blf", ".asc", ".trc", ".mf4", ".log.gz", ".asc.gz"]
+try:
+    import asammdf  # noqa: F401
+
+    HAVE_ASAMMDF = True
+except ImportError:
+    HAVE_ASAMMDF = False
+NEEDS_ASAMMDF = pytest.mark.skipif(
+    not HAVE_ASAMMDF, reason="asammdf (the optional [mf4] extra) not installed; the .mf4 error test runs"
+)
+CHANNEL_FORMATS = [
+    ".log",
+    ".blf",
+    ".asc",
+    ".trc",
+    pytest.param(".mf4", marks=NEEDS_ASAMMDF),
+    ".log.gz",
+    ".asc.gz",
+]
 T0 = 1_765_000_000.123456
 
 
@@ -176,7 +193,9 @@ def _one_line_failure(argv: list[str]) -> tuple[int, str]:
     return run.returncode, run.stderr
 
 
-@pytest.mark.parametrize("suffix", [".blf", ".asc", ".trc", ".log", ".csv", ".db", ".mf4"])
+@pytest.mark.parametrize(
+    "suffix", [".blf", ".asc", ".trc", ".log", ".csv", ".db", pytest.param(".mf4", marks=NEEDS_ASAMMDF)]
+)
 def test_a_corrupt_trace_fails_with_one_clear_line(tmp_path, suffix):
     good = tmp_path / f"good{suffix}"
     frames = run_frames(n_cycles=3, buses=("can0",))

@@ -201,12 +201,15 @@ def test_candump_log_decodes_with_cantools_and_our_dbc(vcan0: str, vcan1: str, t
     assert any("GNSS_POSITION_RAPID(Latitude: 39.97" in ln for ln in drive)
     # the last TPDO1 of drive 1 as cantools shows it: enabled, 1.5 N m = 300 per mille of 5 N m rated
     tpdo1 = [ln for ln in drive if "DRIVE1_TPDO1(" in ln][-1]
-    assert f"Statusword: {got['DRIVE1_TPDO1'].signals['statusword']}" in tpdo1
+    sw = got["DRIVE1_TPDO1"].signals["statusword"]
+    assert ("SW_OperationEnabled: operation_enabled" in tpdo1) == bool(sw & 0x04)  # the CiA 402 bits by name
+    assert ("SW_QuickStop: quick_stop_not_active" in tpdo1) == bool(sw & 0x20)
+    assert "SW_Fault: no_fault" in tpdo1
     assert "TorqueActual: 300 permille" in tpdo1
-    # every frame decodes except the INSPVACMP fast-packet pieces (cantools has no fast packets: it sees
-    # 8-byte pieces of the 34-byte message)
+    # every frame decodes, the INSPVACMP fast-packet pieces too (INSPVACMP_FP, multiplexed by frame index)
     undecoded = [ln for ln in drive if "::" not in ln or "(" not in ln.split("::", 1)[1]]
-    assert undecoded and all("1DFF0080#" in ln and "Wrong data size" in ln for ln in undecoded), undecoded[:5]
+    assert not undecoded, undecoded[:5]
+    assert any("INSPVACMP_FP(FrameIndex: 0" in ln and "TotalLength: 34" in ln for ln in drive)
     assert len(drive) == len(lines) - sum(f" {vcan1} " in ln for ln in lines)
     leg = decoded[vcan1]
     assert any("LEG4_CYL6_HEARTBEAT(NMTState: operational)" in ln for ln in leg)
