@@ -100,15 +100,15 @@ class TraceRecorder(can.Listener):
         if suffix not in can.io.logger.MESSAGE_WRITERS:
             known = ", ".join(sorted(can.io.logger.MESSAGE_WRITERS))
             raise ValueError(f"cannot record into {self.path.name!r}: unknown trace format (known: {known})")
-        if suffix == ".mf4" and not _mf4_available():
-            raise ValueError(
-                f"cannot record into {self.path.name!r}: .mf4 needs the asammdf package "
-                "(pip install 'hil-gateway[mf4]')"
-            )
         if self.max_bytes and (suffix not in ROTATING_FORMATS or self.path.suffix.lower() == ".gz"):
             raise ValueError(
                 f"size-based rotation is not available for {suffix!r} files "
                 f"(rotating formats: {', '.join(sorted(ROTATING_FORMATS))}, uncompressed)"
+            )
+        if suffix == ".mf4" and not _mf4_available():
+            raise ValueError(
+                f"cannot record into {self.path.name!r}: .mf4 needs the asammdf package "
+                "(pip install 'hil-gateway[mf4]')"
             )
         self._channel_kind = FORMAT_CHANNELS.get(suffix, "name")
         self._wires: list[Wire] = []
