@@ -30,20 +30,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hil_gateway.errors import ConfigError
 from hil_gateway.model.params import BurckhardtSurface, RobotParams
 
-DEFAULT_PLANT_PROFILE = "ideal"
+DEFAULT_PLANT_PROFILE = "bitnaza"
 """Profile of ``hil-gateway sim``, ``hil-gateway demo`` and ``plant-emulator run`` without ``--plant``.
 
-"ideal" until the estimator and the robust controller land; then "bitnaza" (every code path works
-with both)."""
+"bitnaza": the realistic plant (parameters off nominal, drive lag and ripple, encoders, cylinder loop,
+SPAN-CPT errors and latency) is the default everywhere; "ideal" (the controller's own model with perfect
+sensors) is for regressions only."""
 
 PLANTS_DIR = Path(__file__).resolve().parent / "data" / "plants"
 
 SIM_IO_MODES = ("direct", "emulated")
 
 
-class PlantProfileError(ValueError):
+class PlantProfileError(ConfigError):
     """A plant profile cannot be found, is not valid TOML, or has an unknown key or a bad value."""
 
 

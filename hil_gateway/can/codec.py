@@ -31,7 +31,7 @@ from hil_gateway.can.cia402 import (
     tpdo_id,
 )
 from hil_gateway.can.config import CanConfig
-from hil_gateway.can.crc import E2E_COUNTER_MODULO, E2eCounterCheck, e2e_p01_crc
+from hil_gateway.can.crc import E2E_COUNTER_MODULO, E2eCounterCheck, e2e_p01_protect, e2e_p01_reject_reason
 from hil_gateway.can.fastpacket import FastPacketAssembler, split
 from hil_gateway.resources import dbc_dir
 
@@ -169,6 +169,43 @@ def j1939_fields(can_id: int) -> tuple[int, int, int]:
     return priority, pgn, can_id & 0xFF
 
 
+WORD_PREFIXES = {"SW": "Statusword", "CW": "Controlword"}  # DBC bit signals SW_* / CW_* -> 16-bit word
+
+
+def codec_view(message: Any) -> Any:
+    """The message as the codec works on it: the CiA 402 statusword / controlword bit signals (``SW_*``,
+    ``CW_*``, which the DBC files carry with value tables for other tools) joined back into one 16-bit
+    ``Statusword`` / ``Controlword`` signal at the same place; other messages unchanged.
+
+    ValueError when the bit signals do not cover 16 contiguous bits exactly.
+    """
+    groups: dict[str, list[Any]] = {}
+    rest = []
+    for sig in message.signals:
+        prefix = sig.name.split("_", 1)[0]
+        if prefix in WORD_PREFIXES and "_" in sig.name:
+            groups.setdefault(prefix, []).append(sig)
+        else:
+            rest.append(sig)
+    if not groups:
+        return message
+    signals = list(rest)
+    for prefix, bits in groups.items():
+        start = min(b.start for b in bits)
+        covered = sorted(b.start + i for b in bits for i in range(b.length))
+        if covered != list(range(start, start + 16)) or any(b.byte_order != "little_endian" for b in bits):
+            raise ValueError(f"DBC message {message.name}: the {prefix}_* bits do not make one 16-bit word")
+        signals.append(cantools.database.can.Signal(WORD_PREFIXES[prefix], start, 16))
+    return cantools.database.can.Message(
+        frame_id=message.frame_id,
+        name=message.name,
+        length=message.length,
+        signals=sorted(signals, key=lambda sig: sig.start),
+        is_extended_frame=message.is_extended_frame,
+        strict=True,
+    )
+
+
 def load_dbc_messages(folder: Path | None = None) -> dict[str, Any]:
     """All messages of ``folder/*.dbc`` by name (first definition wins)."""
     folder = Path(folder) if folder is not None else dbc_dir()
@@ -193,7 +230,7 @@ class Codec:
         missing = [t for t in TEMPLATES if t not in msgs]
         if missing:
             raise ValueError(f"DBC files lack the template message(s) {missing}")
-        self._lay = {t: _Layout(msgs[t]) for t in TEMPLATES}
+        self._lay = {t: _Layout(codec_view(msgs[t])) for t in TEMPLATES}
         self._check_layouts()
         self._routes: dict[str, dict[int, _Route]] = {name: {} for name in cfg.buses}
         self._ext: dict[str, dict[int, str]] = {name: {} for name in cfg.buses}
@@ -339,9 +376,11 @@ class Codec:
             self.errors["bad_length"] += 1
             return None
         protected = route.kind == "gateway_status"
-        if protected and e2e_p01_crc(self.cfg.gateway.status_data_id, data[1:]) != data[0]:
-            self.errors["bad_crc"] += 1  # integrity first: a corrupt frame says nothing about its ranges
-            return None
+        if protected:  # integrity first (autosar-e2e's profile 1 check): a corrupt frame says nothing more
+            reason = e2e_p01_reject_reason(data, self.cfg.gateway.status_data_id)
+            if reason is not None:
+                self.errors[reason] += 1
+                return None
         raw = self._raw_decode(layout, data, ("Counter",) if protected else ())
         if raw is None:
             return None
@@ -609,7 +648,7 @@ class Codec:
             "SolverOk": 1 if solver_ok else 0,
         }
         body = bytearray(lay.encode(raw))
-        body[0] = e2e_p01_crc(self.cfg.gateway.status_data_id, bytes(body[1:]))
+        e2e_p01_protect(body, self.cfg.gateway.status_data_id)
         self._status_counter = (self._status_counter + 1) % E2E_COUNTER_MODULO
         return self._msg(self.cfg.gateway.status_id, bytes(body))
 
