@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "sim": "hil_gateway.commands.sim",
     "bench": "hil_gateway.commands.bench",
     "sweep": "hil_gateway.commands.sweep",
+    "faults": "hil_gateway.commands.faults",
 }
 
 

@@ -364,6 +364,14 @@ class KalmanEstimator:
         return reference_rad + math.remainder(psi_rad - reference_rad, 2 * math.pi)
 
     # ---- INS ------------------------------------------------------------------------------------------
+    def accepts_ins(self, sample: InsSample) -> bool:
+        """The sample's INS status and position type are ones the filter fuses (nothing counted)."""
+        c = self.config
+        if sample.ins_status is not None and sample.ins_status not in c.accepted_ins_status:
+            return False
+        t = sample.position_type
+        return t is None or t == POS_TYPE_INS_RTKFIXED or t in c.position_std_by_type_m
+
     def _ins_measurement(self, sample: InsSample) -> tuple[float, np.ndarray, np.ndarray] | None:
         """(measurement time, z, measurement variances) of a sample, or None (counted) if it is unusable."""
         c = self.config

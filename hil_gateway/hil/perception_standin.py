@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import zenoh
 
 from hil_gateway.perception.schema import encode_obstacle_event
-from hil_gateway.perception.zenoh_link import KEY_OBSTACLES, KEY_PERCEPTION_ALIVE
+from hil_gateway.perception.zenoh_link import KEY_OBSTACLES, KEY_PERCEPTION_ALIVE, sender_attachment
 from hil_gateway.world.scenario import Scenario
 
 GARBAGE = b'{"schema_version": 1, "id": "x", "width_m": "wide"}'
@@ -107,12 +107,13 @@ class ZenohPerceptionStandIn:
         self.session = session
         self._pub = session.declare_publisher(KEY_OBSTACLES)
         self.core = core_factory(self._publish)
+        self._attachment = sender_attachment(self.core.config.name)
         self._token: zenoh.LivelinessToken | None = session.liveliness().declare_token(
             f"{KEY_PERCEPTION_ALIVE}/{self.core.config.name}"
         )
 
     def _publish(self, payload: bytes) -> None:
-        self._pub.put(payload)
+        self._pub.put(payload, attachment=self._attachment)
 
     def step(self, t_s: float, X_m: float, Y_m: float, psi_rad: float) -> int:
         return self.core.step(t_s, X_m, Y_m, psi_rad)
@@ -123,6 +124,14 @@ class ZenohPerceptionStandIn:
         if self._token is not None:
             self._token.undeclare()
             self._token = None
+
+    def come_back(self) -> None:
+        """After ``go_silent``: publish again and re-declare the liveliness token."""
+        self.core.silent = False
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(
+                f"{KEY_PERCEPTION_ALIVE}/{self.core.config.name}"
+            )
 
     def close(self) -> None:
         if self._token is not None:

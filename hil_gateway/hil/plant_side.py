@@ -14,12 +14,23 @@ kind                   effect
 ``bad_crc``            a GATEWAY_STATUS frame with a corrupted CRC is put on the bus
 ``perception_garbage`` the perception stand-in publishes garbage instead of schema-v1 events
 ``perception_gone``    the perception stand-in stops and withdraws its liveliness token
-``restore``            undo ins_stop / drive_silent / perception_garbage (the cause goes away)
+``ins_jump``           the INS position jumps ``arg`` m north (default 100) and stays off until restore
+``ins_bad_status``     the INS reports INS status ``arg`` (default 1: INS_ALIGNING) and no RTK position
+``drive_spoof``        a second producer sends drive ``arg``'s TPDO1 (statusword OPERATION ENABLED)
+                       every period, next to the real one
+``cylinder_fault``     cylinder ``arg`` (10 * leg + cylinder, e.g. 23) goes to FAULT
+``nmt_stop``           a foreign NMT master stops node ``arg`` (its PDOs stop; the gateway sees the frame)
+``link_down``          the bus is lost for the plant: nothing it sends arrives, nothing but SYNC (the
+                       lockstep clock) reaches it: the drives' RPDO watchdogs trip (bus-off)
+``bus_flood``          ``arg`` (default 200) random classic frames per period on the drive bus
+``restore``            undo ins_stop / drive_silent / perception_garbage / perception_gone / ins_jump /
+                       ins_bad_status / drive_spoof / link_down / bus_flood (the cause goes away)
 =====================  ==================================================================================
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Iterable
@@ -30,7 +41,7 @@ import can
 import numpy as np
 
 from hil_gateway.can.buses import CanBuses
-from hil_gateway.can.cia402 import EmcyCode, tpdo_id
+from hil_gateway.can.cia402 import COB_SYNC, STATUSWORD_OF_STATE, Cia402State, EmcyCode, tpdo_id
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import CanConfig
 from hil_gateway.model.params import load_robot_params
@@ -43,8 +54,16 @@ FAULT_KINDS = (
     "bad_crc",
     "perception_garbage",
     "perception_gone",
+    "ins_jump",
+    "ins_bad_status",
+    "drive_spoof",
+    "cylinder_fault",
+    "nmt_stop",
+    "link_down",
+    "bus_flood",
     "restore",
 )
+METRES_PER_DEG_LAT = 111_320.0  # ins_jump: north offset -> latitude, m per degree (close enough)
 
 
 @dataclass(frozen=True)
@@ -73,6 +92,7 @@ class DirectBuses(CanBuses):
         self.recorder = recorder
         self.drop_ids: set[int] = set()
         self.drop_extended = False
+        self.link_down = False  # nothing sent arrives, nothing but SYNC is received
         self.dropped = 0
 
     def _record(self, msg: can.Message, bus: str) -> None:
@@ -84,8 +104,10 @@ class DirectBuses(CanBuses):
         wire = self.wire_name(bus_name)
         n = 0
         for m in [msgs] if isinstance(msgs, can.Message) else list(msgs):
-            if (m.is_extended_id and self.drop_extended) or (
-                not m.is_extended_id and m.arbitration_id in self.drop_ids
+            if (
+                self.link_down
+                or (m.is_extended_id and self.drop_extended)
+                or (not m.is_extended_id and m.arbitration_id in self.drop_ids)
             ):
                 self.dropped += 1
                 continue
@@ -97,6 +119,9 @@ class DirectBuses(CanBuses):
 
     def recv(self, timeout_s: float | None = 0.0) -> tuple[str, can.Message] | None:
         item = super().recv(timeout_s)
+        while item is not None and self.link_down and item[1].arbitration_id != COB_SYNC:
+            self.dropped += 1
+            item = super().recv(0.0)
         if item is not None:
             self._record(item[1], item[0])
         return item
@@ -147,6 +172,11 @@ class PlantSide:
         self.report = PlantReport()
         self._next_fault = 0
         self._last_speed_log = -1.0
+        self._ins_jump_m = 0.0
+        self._ins_status: int | None = None
+        self._spoof_drive: int | None = None
+        self._flood = 0
+        self._rng = np.random.default_rng(seed or 0)
         self.emulator = Emulator(
             can_cfg,
             load_robot_params(),
@@ -158,10 +188,28 @@ class PlantSide:
             seed=seed,
         )
         self.report.plant = self.emulator.models.summary()
+        measure = self.emulator.ins.measure
+
+        def ins_measure(*args: Any, **kw: Any) -> list:  # the INS faults act on what the INS reports
+            return [(name, self._ins_fault(sol)) for name, sol in measure(*args, **kw)]
+
+        self.emulator.ins.measure = ins_measure  # type: ignore[method-assign]
+
+    def _ins_fault(self, sol: Any) -> Any:
+        if self._ins_jump_m:
+            sol = dataclasses.replace(sol, lat_deg=sol.lat_deg + self._ins_jump_m / METRES_PER_DEG_LAT)
+        if self._ins_status is not None:
+            sol = dataclasses.replace(sol, ins_status=self._ins_status, position_type=0)
+        return sol
+
+    def inject(self, kind: str, arg: int = 0) -> None:
+        """Apply a fault now (plant time), outside the script."""
+        self._apply(Fault(self.emulator.t_s, kind, arg), self.emulator)
 
     def _on_period(self, emu: Any) -> None:
         t = emu.t_s
         x = emu.physics.state
+        self._attack(emu)
         while self._next_fault < len(self.faults) and self.faults[self._next_fault].t_s <= t + 1e-9:
             self._apply(self.faults[self._next_fault], emu)
             self._next_fault += 1
@@ -176,6 +224,20 @@ class PlantSide:
         if t - self._last_speed_log >= 0.1 - 1e-9:
             self._last_speed_log = t
             self.report.speed_log.append((round(t, 4), round(speed, 4)))
+
+    def _attack(self, emu: Any) -> None:
+        """This period's frames of the active spoofer / flood (they reach the gateway, not the plant)."""
+        bus = self.can_cfg.drives.bus
+        if self._spoof_drive is not None:
+            sw = STATUSWORD_OF_STATE[Cia402State.OPERATION_ENABLED]
+            node = self.codec.drive_node(self._spoof_drive)
+            self.buses.send(bus, self.codec.encode_drive_status(node, sw, 0.0))
+        if self._flood:
+            ids = self._rng.integers(0, 0x800, self._flood)
+            lens = self._rng.integers(0, 9, self._flood)
+            for cob, n in zip(ids, lens, strict=True):
+                data = self._rng.integers(0, 256, int(n), dtype=np.uint8).tobytes()
+                self.buses.send(bus, can.Message(arbitration_id=int(cob), data=data, is_extended_id=False))
 
     def _apply(self, f: Fault, emu: Any) -> None:
         self.report.faults_applied.append((emu.t_s, f.kind, f.arg))
@@ -201,11 +263,37 @@ class PlantSide:
             self.perception.core.garbage = True
         elif f.kind == "perception_gone" and self.perception is not None:
             self.perception.go_silent()
+        elif f.kind == "ins_jump":
+            self._ins_jump_m = float(f.arg or 100)
+        elif f.kind == "ins_bad_status":
+            self._ins_status = int(f.arg or 1)
+        elif f.kind == "drive_spoof":
+            self._spoof_drive = f.arg or 1
+        elif f.kind == "cylinder_fault":
+            leg, cyl = divmod(f.arg or 11, 10)
+            c = emu.cylinders[leg - 1][cyl - 1]
+            c.fault(
+                EmcyCode.CONTINUOUS_OVER_CURRENT, float(emu.physics.cylinder_positions_m[leg - 1, cyl - 1])
+            )
+        elif f.kind == "nmt_stop":
+            node = f.arg or self.codec.drive_node(1)
+            msg = self.codec.encode_nmt("stop", node)
+            self.buses.send(self.can_cfg.drives.bus, msg)  # the gateway sees the foreign master's frame
+            emu.handle(self.can_cfg.drives.bus, msg)  # and so do the plant's nodes
+        elif f.kind == "link_down":
+            d.link_down = True
+        elif f.kind == "bus_flood":
+            self._flood = f.arg or 200
         elif f.kind == "restore":
             d.drop_extended = False
             d.drop_ids.clear()
+            d.link_down = False
+            self._ins_jump_m, self._ins_status, self._spoof_drive, self._flood = 0.0, None, None, 0
             if self.perception is not None:
                 self.perception.core.garbage = False
+                come_back = getattr(self.perception, "come_back", None)
+                if come_back is not None:
+                    come_back()
 
     def finish(self) -> PlantReport:
         ph = self.emulator.physics

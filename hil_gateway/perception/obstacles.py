@@ -146,7 +146,8 @@ class PerceptionConfig:
         max_future_s: an event stamped further ahead than this is rejected, s.
         hold_s: an obstacle is dropped from the table when its newest event is older than this, s.
         max_consecutive_rejects: this many rejected messages in a row (no valid one between) mark
-            perception as faulty, as if it had gone silent.
+            perception as faulty, as if it had gone silent; the run is over after a valid message or
+            ``hold_s`` without a rejected one (a perception node with nothing to report recovers too).
         max_events_per_id_per_s: events of one obstacle id accepted per second (a token bucket holding
             one second's worth); the excess is counted (``rate_limited``) and ignored. Default 20: twice
             a 10 Hz perception.
@@ -192,13 +193,15 @@ class ObstacleTable:
     _events: dict[str, ObstacleEvent] = field(default_factory=dict)
     _alive_tokens: set[str] = field(default_factory=set)
     _buckets: dict[str, tuple[float, float]] = field(default_factory=dict)  # id -> (tokens, at s)
+    _last_reject_s: float | None = None
     on_accept: Callable[[ObstacleEvent, float], None] | None = None
 
-    def _reject(self, exc: ObstacleRejected, errors: list[ObstacleRejected]) -> None:
+    def _reject(self, exc: ObstacleRejected, errors: list[ObstacleRejected], now_s: float) -> None:
         self.rejected[exc.reason] += 1
         errors.append(exc)
         if exc.reason != "stale":  # late but well-formed messages are not garbage
             self.consecutive_rejects += 1
+            self._last_reject_s = now_s
 
     def _take_token(self, ident: str, now_s: float) -> bool:
         """The id's token bucket (capacity: one second of events): True if this event may pass."""
@@ -226,20 +229,25 @@ class ObstacleTable:
         """Validate raw messages that arrived this cycle; return the rejections (already counted)."""
         limits = FreshnessLimits(self.config.max_age_s, self.config.max_future_s)
         errors: list[ObstacleRejected] = []
+        if self._last_reject_s is not None and now_s - self._last_reject_s > self.config.hold_s:
+            self.consecutive_rejects = 0  # no garbage for hold_s: the run is over
+            self._last_reject_s = None
         for payload in payloads:
             try:
                 ev = parse_obstacle_event(payload, now_s, limits)
             except ObstacleRejected as exc:
-                self._reject(exc, errors)
+                self._reject(exc, errors, now_s)
                 continue
             except Exception as exc:  # noqa: BLE001 - the parser is total; a bug must not stop the loop
-                self._reject(ObstacleRejected("internal_error", type(exc).__name__), errors)
+                self._reject(ObstacleRejected("internal_error", type(exc).__name__), errors, now_s)
                 continue
             if ev.id not in self._events and len(self._events) >= self.config.max_obstacles:
-                self._reject(ObstacleRejected("table_full", f"{self.config.max_obstacles} ids held"), errors)
+                self._reject(
+                    ObstacleRejected("table_full", f"{self.config.max_obstacles} ids held"), errors, now_s
+                )
                 continue
             if not self._bucket_room(ev.id, now_s):
-                self._reject(ObstacleRejected("table_full", "too many ids at once"), errors)
+                self._reject(ObstacleRejected("table_full", "too many ids at once"), errors, now_s)
                 continue
             if not self._take_token(ev.id, now_s):
                 self.rate_limited += 1  # valid, but more often than any perception publishes: ignored

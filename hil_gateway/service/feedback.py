@@ -209,8 +209,12 @@ class Feedback:
             self.cyl_pos_m[leg - 1, cyl - 1] = float(sig["position_m"])
             stream = dev
         elif kind == "ins_pva":
-            self.estimator.on_ins(ins_sample(sig, now_s, self.gnss_clock))
-            stream = "ins"
+            sample = ins_sample(sig, now_s, self.gnss_clock)
+            self.estimator.on_ins(sample)
+            accepts = getattr(self.estimator, "accepts_ins", None)
+            # a solution the estimator does not fuse (INS not aligned, no usable position type) is no INS
+            # feedback: the stream goes stale and the supervisor stops the robot (stale:ins)
+            stream = "ins" if accepts is None or accepts(sample) else None
         elif kind == "heartbeat":
             if dev in self.master.nodes:
                 self.master.on_heartbeat(dev, int(sig["state"]))
