@@ -16,7 +16,7 @@ def test_a_subset_of_the_fault_campaign(tmp_path, capsys):
     doc = json.loads((tmp_path / "faults.json").read_text())
     rows = {r["fault"]: r for r in doc["rows"]}
     assert list(rows) == list(ROWS) and doc["settings"]["plant"] == "ideal"
-    for name, r in rows.items():
+    for r in rows.values():
         assert r["detected"] and r["recovered"], r
         err = r["max_error_after_resume_m"]
         assert err["x"] <= TEST1_BOUNDS[0] and err["y"] <= TEST1_BOUNDS[1], r
