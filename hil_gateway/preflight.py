@@ -8,7 +8,9 @@ Checks, in order, each with a clear message:
 3. buses: every configured socketcan interface exists, is a CAN interface, is up, runs at the configured
    bitrate (from ``ip -details -json link show``), is not bus-off; restart-ms 0 is a warning;
 4. zenoh: the configured zenoh file loads and a session opens (and reaches its router when the file names
-   connect endpoints) within ``--zenoh-timeout``;
+   connect endpoints) within ``--zenoh-timeout``; on a robot configuration (``robot_configuration``) the
+   command path must be authenticated and access-controlled (``perception.zenoh_policy``): TLS-only
+   mutual-TLS client, router (``[zenoh] router_config``) with access control by certificate name;
 5. the bus-load estimate per bus (warning above 50 %).
 
 Each finding is "ok", "warn" or "fail" (:class:`CheckReport`); the command fails when any check failed.
@@ -30,6 +32,7 @@ from typing import Any
 from hil_gateway.can.config import CanConfig
 from hil_gateway.config import GATEWAY_TABLES, gateway_config_parts
 from hil_gateway.errors import ConfigError
+from hil_gateway.perception.zenoh_policy import command_path_problems, view_of
 from hil_gateway.rt import RtConfig
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.tomlconf import read_toml
@@ -282,7 +285,60 @@ def check_buses(can_cfg: Any, report: CheckReport, link_info: LinkInfo = ip_link
 
 
 # ----------------------------------------------------------------------------------------------------- zenoh
-def check_zenoh(config_file: Path, timeout_s: float, report: CheckReport) -> None:
+def robot_configuration(can_cfg: CanConfig | None, service: ServiceConfig) -> tuple[bool, str]:
+    """Does this configuration drive the real robot? ``[service] robot = true``, or clock "realtime" with a
+    socketcan bus on a channel that is not a vcan (the robot's can0 / can1). Returns (robot, why)."""
+    if service.robot:
+        return True, "[service] robot = true"
+    if service.clock == "realtime" and can_cfg is not None:
+        real = [
+            f"{n}={b.channel}"
+            for n, b in can_cfg.buses.items()
+            if b.interface == "socketcan" and not str(b.channel).startswith("vcan")
+        ]
+        if real:
+            return True, f"clock realtime on real CAN interfaces ({', '.join(real)})"
+    return False, "not a robot configuration"
+
+
+def check_command_path(
+    conf: Any, router_file: Path | None, robot: bool, why: str, report: CheckReport
+) -> None:
+    """The zenoh command path's authentication and access control (perception.zenoh_policy): failures on
+    a robot configuration, one warning otherwise."""
+    import zenoh
+
+    router = None
+    problems: list[str] = []
+    if router_file is not None:
+        try:
+            router = view_of(zenoh.Config.from_file(str(router_file)))
+        except Exception as exc:  # noqa: BLE001 - zenoh raises ZError for every config problem
+            problems.append(f"zenoh router config {router_file}: {exc}")
+    problems += command_path_problems(view_of(conf), router)
+    if not problems:
+        report.add(
+            "security", "ok", "zenoh command path: TLS only, mutual TLS, access control by certificate"
+        )
+    elif robot:
+        for p in problems:
+            report.add("security", "fail", f"{p} ({why}: refused)")
+    else:
+        report.add(
+            "security",
+            "warn",
+            f"zenoh command path not authenticated ({len(problems)} findings, e.g. {problems[0]}); "
+            "acceptable off the robot only",
+        )
+
+
+def check_zenoh(
+    config_file: Path,
+    timeout_s: float,
+    report: CheckReport,
+    robot: tuple[bool, str] = (False, ""),
+    router_file: Path | None = None,
+) -> None:
     """Load the zenoh file and open a session with it (listen endpoints removed, so a running service's port
     is no obstacle); with connect endpoints, require a router or peer to be connected within the timeout."""
     try:
@@ -304,6 +360,7 @@ def check_zenoh(config_file: Path, timeout_s: float, report: CheckReport) -> Non
         multicast = None
     if multicast is not False:
         report.add("zenoh", "warn", f"{config_file.name}: multicast scouting is not disabled")
+    check_command_path(conf, router_file, robot[0], robot[1], report)
     try:
         endpoints = json.loads(conf.get_json("connect/endpoints"))
     except Exception:
@@ -393,7 +450,14 @@ def run_checks(
     if loaded.can is not None and "buses" not in skip:
         check_buses(loaded.can, report, link_info)
     if loaded.service is not None and "zenoh" not in skip:
-        check_zenoh(loaded.service.zenoh_config_path(config.parent), zenoh_timeout_s, report)
+        svc = loaded.service
+        check_zenoh(
+            svc.zenoh_config_path(config.parent),
+            zenoh_timeout_s,
+            report,
+            robot_configuration(loaded.can, svc),
+            svc.zenoh_router_config_path(config.parent),
+        )
     table = ""
     if loaded.can is not None and "busload" not in skip:
         table = check_busload(loaded.can, dbc_folder, report)

@@ -31,7 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import logging
+
     from hil_gateway.hil.faults import EXTRA_SOCKETCAN, FAULT_NAMES, CampaignOptions, run_campaign
+
+    logging.getLogger("plant_emulator").setLevel(logging.ERROR)  # the faults' RPDO timeouts are expected
 
     names = tuple(FAULT_NAMES) + (EXTRA_SOCKETCAN if args.bus != "virtual" else ())
     if args.only:

@@ -73,6 +73,11 @@ class ServiceConfig:
             0.01 m; 0 = the filter's default).
         sigusr1_resume: SIGUSR1 counts as a resume command (off by default: a signal carries no identity;
             on the robot resume through the authenticated zenoh command key).
+        robot: this configuration drives the real robot: ``hil-gateway check`` then refuses a zenoh
+            command path without TLS and access control (perception.zenoh_policy). Also assumed, whatever
+            this says, with clock "realtime" and a socketcan bus on a channel that is not a vcan.
+        zenoh_router_config: the zenoh router's configuration file (``[zenoh] router_config``), read by
+            ``hil-gateway check`` for its access control ("" = none given); relative to the TOML file.
     """
 
     scenario: str = "test1"
@@ -92,6 +97,8 @@ class ServiceConfig:
     ins_latency_s: float = 0.02
     ins_position_std_m: float = 0.0
     sigusr1_resume: bool = False
+    robot: bool = False
+    zenoh_router_config: str = ""
 
     def __post_init__(self) -> None:
         c = Checks("service", error=ServiceConfigError)
@@ -115,6 +122,13 @@ class ServiceConfig:
         p = Path(self.zenoh_config)
         return p if p.is_absolute() or base_dir is None else base_dir / p
 
+    def zenoh_router_config_path(self, base_dir: Path | None = None) -> Path | None:
+        """The zenoh router's config file (None: not given)."""
+        if not self.zenoh_router_config:
+            return None
+        p = Path(self.zenoh_router_config)
+        return p if p.is_absolute() or base_dir is None else base_dir / p
+
 
 NESTED = {
     "timeouts": StreamTimeouts,
@@ -133,13 +147,15 @@ def service_config_from_dict(
     """
     t = Table(service or {}, "service", file=file, error=ServiceConfigError)
     z = Table(zenoh or {}, "zenoh", file=file, error=ServiceConfigError)
-    t.check_keys({f.name for f in fields(ServiceConfig)} - {"zenoh_config"})
+    t.check_keys({f.name for f in fields(ServiceConfig)} - {"zenoh_config", "zenoh_router_config"})
     kwargs: dict[str, Any] = {k: v for k, v in t.raw.items() if k not in NESTED}
     for key, cls in NESTED.items():
         kwargs[key] = t.table(key).build(cls)
-    z.check_keys({"config"})
+    z.check_keys({"config", "router_config"})
     if "config" in z:
         kwargs["zenoh_config"] = z.text("config")
+    if "router_config" in z:
+        kwargs["zenoh_router_config"] = z.text("router_config")
     return t.make(ServiceConfig, kwargs)
 
 

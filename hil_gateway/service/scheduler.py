@@ -9,7 +9,6 @@ Lockstep: the clock is the cycle index times the period; nothing sleeps.
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -36,41 +35,53 @@ class CycleTick:
 JITTER_KEPT = 1 << 16  # cycles whose lateness and busy time are kept (about 22 min at 50 Hz)
 
 
-def _ring() -> deque[float]:
-    return deque(maxlen=JITTER_KEPT)
+class _Ring:
+    """The newest ``size`` values in a preallocated array (no allocation per value: a service running
+    for days neither grows nor churns memory), and the largest value ever added."""
+
+    def __init__(self, size: int = JITTER_KEPT) -> None:
+        self._a = np.zeros(size)
+        self._n = 0
+        self.max = 0.0
+
+    def append(self, value: float) -> None:
+        self._a[self._n % len(self._a)] = value
+        self._n += 1
+        if value > self.max:
+            self.max = value
+
+    def values(self) -> np.ndarray:
+        """The kept values (oldest first is not guaranteed; only statistics are taken)."""
+        return self._a[: min(self._n, len(self._a))]
+
+    def __len__(self) -> int:
+        return min(self._n, len(self._a))
 
 
 @dataclass
 class JitterStats:
-    """Start-time lateness and busy time of the newest JITTER_KEPT cycles (a ring), s, and the largest of
-    every cycle since the start (a service that runs for days keeps a bounded record)."""
+    """Start-time lateness and busy time of the newest JITTER_KEPT cycles (a preallocated ring), s, and the
+    largest of every cycle since the start (a service that runs for days keeps a bounded record)."""
 
-    late_s: deque[float] = field(default_factory=_ring)
-    busy_s: deque[float] = field(default_factory=_ring)
-    max_late_s: float = 0.0
-    max_busy_s: float = 0.0
+    late_s: _Ring = field(default_factory=_Ring)
+    busy_s: _Ring = field(default_factory=_Ring)
 
     def add_late(self, late_s: float) -> None:
         self.late_s.append(late_s)
-        self.max_late_s = max(self.max_late_s, late_s)
 
     def add_busy(self, busy_s: float) -> None:
         self.busy_s.append(busy_s)
-        self.max_busy_s = max(self.max_busy_s, busy_s)
 
     def summary(self) -> dict[str, float]:
         """p50/p99 (newest JITTER_KEPT cycles) and max (every cycle) of lateness and busy time, in ms."""
         out: dict[str, float] = {}
-        for name, values, top in (
-            ("late", self.late_s, self.max_late_s),
-            ("busy", self.busy_s, self.max_busy_s),
-        ):
-            a = np.asarray(values, dtype=float) * 1e3
-            if a.size == 0:
+        for name, ring in (("late", self.late_s), ("busy", self.busy_s)):
+            if not len(ring):
                 continue
+            a = ring.values() * 1e3
             out[f"{name}_ms_p50"] = float(np.percentile(a, 50))
             out[f"{name}_ms_p99"] = float(np.percentile(a, 99))
-            out[f"{name}_ms_max"] = float(max(a.max(), top * 1e3))
+            out[f"{name}_ms_max"] = float(ring.max * 1e3)
         return out
 
 

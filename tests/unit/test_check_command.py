@@ -253,3 +253,94 @@ def test_the_robot_example_config_validates(tmp_path, capsys):
     assert "[  ok  ] config: [can] valid" in out and "[  ok  ] config: [rt] valid" in out
     assert "[  ok  ] config: [service] valid" in out
     assert rc == (1 if config_fails else 0)
+
+
+# ---- the command path's security on a robot configuration ---------------------------------------------
+def _robot_config(tmp_path: Path, zenoh_text: str, router: Path | None = None, robot: str = "true") -> Path:
+    cfg = _config(tmp_path, zenoh=zenoh_text)
+    text = cfg.read_text().replace("[service]\n", f"[service]\nrobot = {robot}\n", 1)
+    if router is not None:
+        text = text.replace("[zenoh]\n", f'[zenoh]\nrouter_config = "{router}"\n', 1)
+    cfg.write_text(text)
+    return cfg
+
+
+def _security(out: str) -> list[str]:
+    return [line for line in out.splitlines() if "] security:" in line]
+
+
+def _tls_client(port: int) -> str:
+    doc = json.loads(_client_of(port))
+    doc["connect"]["endpoints"] = [f"tls/127.0.0.1:{port}"]
+    doc["listen"] = {"endpoints": []}
+    doc["transport"] = {
+        "link": {
+            "protocols": ["tls"],
+            "tls": {
+                "root_ca_certificate": "/etc/hil-gateway/tls/ca.pem",
+                "connect_certificate": "/etc/hil-gateway/tls/gateway.pem",
+                "connect_private_key": "/etc/hil-gateway/tls/gateway-key.pem",
+                "enable_mtls": True,
+            },
+        }
+    }
+    return json.dumps(doc)
+
+
+def test_a_robot_configuration_with_the_plain_peer_config_is_refused(tmp_path, capsys):
+    pytest.importorskip("zenoh")
+    cfg = _robot_config(tmp_path, _peer(_free_port()))
+    assert main(["check", "--config", str(cfg), "--zenoh-timeout", "1", "--skip", "busload"]) == 1
+    sec = _security(capsys.readouterr().out)
+    assert sec and all(line.startswith("[ FAIL ]") for line in sec)
+    text = "\n".join(sec)
+    assert "protocols must be" in text and "listen endpoints" in text and "no access control" in text
+    assert "[service] robot = true: refused" in text
+
+
+def test_off_the_robot_the_plain_config_is_only_a_warning(tmp_path, capsys):
+    pytest.importorskip("zenoh")
+    cfg = _robot_config(tmp_path, _peer(_free_port()), robot="false")
+    main(["check", "--config", str(cfg), "--zenoh-timeout", "1", "--skip", "busload"])
+    sec = _security(capsys.readouterr().out)
+    assert len(sec) == 1 and sec[0].startswith("[ warn ]") and "not authenticated" in sec[0]
+
+
+def test_realtime_on_real_can_interfaces_counts_as_the_robot(tmp_path):
+    from hil_gateway.config import load_gateway_config
+    from hil_gateway.preflight import robot_configuration
+
+    cfg = _config(tmp_path, drive="socketcan:can0", leg="socketcan:can1")
+    g = load_gateway_config(cfg)
+    assert robot_configuration(g.can, g.service) == (
+        True,
+        "clock realtime on real CAN interfaces (drive=can0, leg=can1)",
+    )
+    vcan = load_gateway_config(_config(tmp_path, drive="socketcan:vcan0", leg="socketcan:vcan1"))
+    assert robot_configuration(vcan.can, vcan.service)[0] is False
+
+
+def test_tls_client_and_the_shipped_router_acl_pass_the_security_check(tmp_path, capsys):
+    pytest.importorskip("zenoh")
+    cfg = _robot_config(tmp_path, _tls_client(_free_port()), router=DEPLOY / "zenoh-router.json5")
+    main(["check", "--config", str(cfg), "--zenoh-timeout", "1", "--skip", "busload"])
+    sec = _security(capsys.readouterr().out)
+    assert sec == [
+        "[  ok  ] security: zenoh command path: TLS only, mutual TLS, access control by certificate"
+    ]
+
+
+def test_a_router_letting_any_tls_node_command_is_refused(tmp_path, capsys):
+    pytest.importorskip("zenoh")
+    router = (DEPLOY / "zenoh-router.json5").read_text()
+    loose = router.replace(
+        'rules: ["command_gateway"], subjects: ["operator"]',
+        'rules: ["command_gateway"], subjects: ["any_tls_node"]',
+    )
+    assert loose != router
+    rpath = tmp_path / "router.json5"
+    rpath.write_text(loose)
+    cfg = _robot_config(tmp_path, _tls_client(_free_port()), router=rpath)
+    assert main(["check", "--config", str(cfg), "--zenoh-timeout", "1", "--skip", "busload"]) == 1
+    sec = _security(capsys.readouterr().out)
+    assert len(sec) == 1 and "subject 'any_tls_node' put on bitnaza/gateway/command" in sec[0]

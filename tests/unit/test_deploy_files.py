@@ -115,14 +115,14 @@ def test_example_gateway_toml_lists_and_documents_every_option():
         want |= {f"can.{section}.{f.name}" for f in dataclasses.fields(cls)}
     for bus in ("drive", "leg"):
         want |= {f"can.buses.{bus}.{f.name}" for f in dataclasses.fields(BusConfig) if f.name != "kwargs"}
-    nested = {"timeouts", "supervisor", "perception"}
+    nested = {"timeouts", "supervisor", "perception", "can_monitor"}
     for f in dataclasses.fields(ServiceConfig):
         if f.name in nested:
             cls = type(getattr(ServiceConfig(), f.name))
             want |= {f"service.{f.name}.{g.name}" for g in dataclasses.fields(cls)}
-        elif f.name != "zenoh_config":
+        elif f.name not in ("zenoh_config", "zenoh_router_config"):
             want.add(f"service.{f.name}")
-    want.add("zenoh.config")
+    want |= {"zenoh.config", "zenoh.router_config"}
     want |= {f"rt.{f.name}" for f in dataclasses.fields(RtConfig)}
     assert sorted(want - keys) == []
     # and each option line carries a comment (on the line or just above it)

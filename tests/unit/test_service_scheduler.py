@@ -51,3 +51,14 @@ def test_lockstep_clock_is_index_times_period():
     ticks = [s.wait_next() for _ in range(5)]
     assert [t.index for t in ticks] == [0, 1, 2, 3, 4]
     assert abs(ticks[-1].t_s - 0.08) < 1e-12 and s.deadline_misses == 0
+
+
+def test_jitter_stats_keep_a_bounded_ring_and_the_overall_max():
+    from hil_gateway.service.scheduler import JITTER_KEPT, JitterStats
+
+    st = JitterStats()
+    for k in range(JITTER_KEPT + 5000):
+        st.add_late(1e-3 if k != 10 else 0.5)  # the largest lateness is long out of the ring
+    assert len(st.late_s) == JITTER_KEPT
+    s = st.summary()
+    assert s["late_ms_max"] == 500.0 and s["late_ms_p50"] == 1.0
