@@ -29,6 +29,7 @@ COMMANDS: dict[str, str] = {
     "bench": "hil_gateway.commands.bench",
     "sweep": "hil_gateway.commands.sweep",
     "faults": "hil_gateway.commands.faults",
+    "command": "hil_gateway.commands.command",
 }
 
 

@@ -435,3 +435,41 @@ def test_every_command_is_logged_with_its_sender_and_inbox_drops_are_published()
         ("operator.bitnaza", "resume", "accepted"),
     ]
     assert st["inbox_dropped"]["obstacles"] == {"full": 3, "oversize": 1}
+
+
+def test_the_operator_tool_sends_with_its_sender_and_reports_the_outcome(capsys):
+    """``hil-gateway command`` over real zenoh into a running gateway: stop, then resume, by one sender."""
+    import socket
+    import threading
+    import time
+
+    from hil_gateway.cli import main
+    from hil_gateway.perception.zenoh_link import GatewayZenoh, load_config
+
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        port = sk.getsockname()[1]
+    link = GatewayZenoh.open(load_config(listen=[f"tcp/127.0.0.1:{port}"], connect=[]))
+    (gw, plant, ctrl, sched), close = _rig(zenoh_link=link)
+    stop = threading.Event()
+
+    def loop():
+        while not stop.is_set():
+            gw.cycle(sched.wait_next())
+            time.sleep(0.01)
+
+    th = threading.Thread(target=loop, daemon=True)
+    try:
+        _run(gw, sched, 15)
+        th.start()
+        ep = f"tcp/127.0.0.1:{port}"
+        assert main(["command", "stop", "--connect", ep, "--sender", "operator.test", "--wait-s", "5"]) == 0
+        assert "stop from 'operator.test': done" in capsys.readouterr().out
+        assert main(["command", "resume", "--connect", ep, "--sender", "operator.test", "--wait-s", "5"]) == 0
+        assert "resume from 'operator.test': accepted" in capsys.readouterr().out
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        close()
+        link.close()
+    assert gw.intake.command_log.by_sender == {"operator.test": 2}
