@@ -6,7 +6,10 @@ Every decoded frame passes ``CanMonitor.on_frame``. What is watched, per kind:
 kind                   what
 =====================  ===========================================================================
 ``duplicate_producer`` two or more frames of the same TPDO (drive status / motion, cylinder status)
-                       in one control period: a second node (or a spoofer) produces that COB-ID
+                       in one control period (counted): a second node (or a spoofer) produces that
+                       COB-ID. The cause: more frames of the stream than SYNCs sent, by
+                       ``duplicate_limit`` or more, within ``duplicate_window_s``: a producer answers
+                       each SYNC once, so a late answer bunched with the next one is no excess
 ``foreign_nmt``        an NMT command frame: the gateway is the only NMT master, and it never
                        receives its own frames
 ``foreign_master``     SYNC, drive / cylinder RPDOs or the GATEWAY_STATUS frame from someone else
@@ -16,8 +19,7 @@ kind                   what
 
 Each kind is counted and published in the status; its reaction (``[service.can_monitor]``) is "count"
 (only that) or "safe_stop" (the kind becomes a safe-stop cause ``can:<kind>:<what>``: for an event, in
-the cycle that saw it; for duplicates, while a stream had a duplicate in ``duplicate_limit`` periods
-within ``duplicate_window_s``, so a single late frame is not taken for a second producer).
+the cycle that saw it; for duplicates, while the excess over the SYNCs lasts in the window).
 Everything kept is bounded: rings of the newest events, counters with a bounded set of keys.
 """
 
@@ -34,6 +36,7 @@ FOREIGN_MASTER_KINDS = ("sync", "drive_command", "cylinder_command", "gateway_st
 MAX_KEYS = 512  # distinct (node, code) keys counted; beyond, EMCY frames are counted under (node, -1)
 KEPT = 64  # newest NMT / foreign-master / duplicate events kept in full
 EMCY_KEPT = 256  # newest EMCY frames kept in full; every one is counted per (device, code)
+MAX_WINDOW = 512  # duplicate rule: newest frame / SYNC times kept per stream (a 1 s window at 50 Hz is 50)
 
 
 def tpdo_stream(kind: str, device: str) -> str | None:
@@ -55,8 +58,9 @@ class CanMonitorConfig:
         duplicate_producer, foreign_nmt, foreign_master, emcy: reaction to that kind (module docstring).
             Defaults: safe_stop for the three that mean someone else drives or impersonates a node on
             the bus, count for EMCY (a node's fault already stops the robot through its statusword).
-        duplicate_limit: periods with a duplicate of one stream, within ``duplicate_window_s``, that make
-            the duplicate_producer cause.
+        duplicate_limit: frames of one stream beyond the SYNCs sent, within ``duplicate_window_s``, that
+            make the duplicate_producer cause (a spoofer answering every SYNC: detected after this many
+            periods; in realtime a late answer only shifts a frame between periods).
         duplicate_window_s: the window of that rule, s.
     """
 
@@ -75,8 +79,8 @@ class CanMonitorConfig:
                 )
         if not (isinstance(self.duplicate_limit, int) and self.duplicate_limit >= 1):
             raise ValueError("can_monitor: duplicate_limit must be an integer >= 1")
-        if not (math.isfinite(self.duplicate_window_s) and self.duplicate_window_s > 0):
-            raise ValueError("can_monitor: duplicate_window_s must be > 0")
+        if not (math.isfinite(self.duplicate_window_s) and 0 < self.duplicate_window_s <= 5.0):
+            raise ValueError("can_monitor: duplicate_window_s must be in (0, 5] s")
 
 
 @dataclass
@@ -99,13 +103,16 @@ class CanMonitor:
     emcy_counts: Counter = field(default_factory=Counter)
     events: deque = field(default_factory=lambda: deque(maxlen=KEPT))
     _period: Counter = field(default_factory=Counter)
-    _dup_periods: dict[str, deque] = field(default_factory=dict)
+    _frames: dict[str, deque] = field(default_factory=dict)  # stream -> cycle clock of its newest frames
+    _syncs: deque = field(default_factory=lambda: deque(maxlen=MAX_WINDOW))
     _now_causes: set[str] = field(default_factory=set)
 
-    def start_period(self) -> None:
-        """A new control period begins (before its SYNC): per-period counts and event causes restart."""
+    def start_period(self, now_s: float) -> None:
+        """A new control period begins (``now_s``: its cycle clock, s; its SYNC follows): per-period counts
+        and event causes restart."""
         self._period.clear()
         self._now_causes = set()
+        self._syncs.append(now_s)
 
     def _react(self, kind: str, cause: str) -> None:
         if getattr(self.config, kind) == "safe_stop":
@@ -116,12 +123,10 @@ class CanMonitor:
         stream = tpdo_stream(kind, device)
         if stream is not None:
             self._period[stream] += 1
+            self._frames.setdefault(stream, deque(maxlen=MAX_WINDOW)).append(now_s)
             if self._period[stream] >= 2:
                 self.duplicates[stream] += 1
                 if self._period[stream] == 2:  # the first duplicate of this period
-                    self._dup_periods.setdefault(stream, deque(maxlen=self.config.duplicate_limit)).append(
-                        now_s
-                    )
                     self.events.append((now_s, "duplicate_producer", stream))
         elif kind == "nmt":
             self.foreign_nmt += 1
@@ -146,11 +151,20 @@ class CanMonitor:
         """The safe-stop causes now (only kinds whose reaction is safe_stop)."""
         out = set(self._now_causes)
         if self.config.duplicate_producer == "safe_stop":
-            lim, win = self.config.duplicate_limit, self.config.duplicate_window_s
-            for stream, times in self._dup_periods.items():
-                if len(times) >= lim and now_s - times[0] <= win:
+            for stream in self._frames:
+                if self.excess(stream, now_s) >= self.config.duplicate_limit:
                     out.add(f"can:duplicate_producer:{stream}")
         return sorted(out)
+
+    def excess(self, stream: str, now_s: float) -> int:
+        """Frames of ``stream`` beyond the SYNCs sent, within the last ``duplicate_window_s`` and from the
+        period of the stream's oldest frame in it on (periods it did not answer give no credit)."""
+        t0 = now_s - self.config.duplicate_window_s
+        frames = [t for t in self._frames.get(stream, ()) if t > t0]
+        if not frames:
+            return 0
+        syncs = sum(1 for t in self._syncs if t >= frames[0] - 1e-9)
+        return len(frames) - syncs
 
     def summary(self) -> dict[str, Any]:
         """Counts for the status message (bounded: per stream, per frame kind, per node)."""

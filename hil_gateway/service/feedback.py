@@ -146,9 +146,10 @@ class Feedback:
         return self.monitor.emcy_counts
 
     # ---- per cycle --------------------------------------------------------------------------------
-    def start_period(self) -> None:
-        """A control period begins (before its SYNC): the monitor's per-period counts restart."""
-        self.monitor.start_period()
+    def start_period(self, now_s: float) -> None:
+        """A control period begins (``now_s``: its cycle clock, s; before its SYNC): the monitor's
+        per-period counts restart."""
+        self.monitor.start_period(now_s)
 
     def collect(self, buses: BusSet, state: CycleState, now_s: float, lockstep: bool, wait_s: float) -> None:
         """Read frames until every expected stream answered this SYNC or ``wait_s`` passed.

@@ -291,7 +291,7 @@ class Gateway:
         self._now_s, self._tick = tick.t_s, tick
         self._cycles += 1
         state = CycleState(tick)
-        self.feedback.start_period()
+        self.feedback.start_period(tick.t_s)
         self.send_sync(tick.t_s)
         self.collect(state)
         self.feedback.update_leg_poses()
