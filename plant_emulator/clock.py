@@ -48,6 +48,10 @@ class RealtimeClock:
         """Plant time 0 is now."""
         self._t0 = time.monotonic()
 
+    def skip(self, seconds: float) -> None:
+        """Wall time the plant did not simulate: plant time falls behind the wall clock by ``seconds``."""
+        self._t0 += seconds
+
 
 @dataclass
 class LockstepClock:

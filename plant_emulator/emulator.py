@@ -84,6 +84,11 @@ class EmulatorConfig:
         origin_lat_deg, origin_lon_deg, origin_height_m: WGS84 origin of the world frame; default: the
             scenario's origin (the paper's test site in the shipped scenarios).
         status_period_s: how often ``run`` logs a one-line status, s of plant time (0: never).
+        realtime_max_lag_s: realtime clock: the plant is never more than this behind the wall clock; wall
+            time it could not simulate beyond that is skipped (counted, ``stats["lag_skipped_ms"]``) instead
+            of being caught up at full speed (inf: catch up everything). Catching up seconds of lag in a
+            burst (a plant starved while another process starts on the same CPU) runs plant time far faster
+            than the RPDOs arrive, and every node's RPDO watchdog trips, s.
     """
 
     clock: str = "realtime"
@@ -104,9 +109,11 @@ class EmulatorConfig:
     origin_lon_deg: float | None = None
     origin_height_m: float | None = None
     status_period_s: float = 5.0
+    realtime_max_lag_s: float = 0.05
 
     def __post_init__(self) -> None:
         c = Checks("emulator", error=EmulatorConfigError)
+        c.check_number("realtime_max_lag_s", self.realtime_max_lag_s, gt=0.0, finite=False)
         c.check_choice("clock", self.clock, CLOCK_MODES)
         c.check_choice("start", self.start, ("scenario", "rest"))
         c.check_number("dt_s", self.dt_s, gt=0.0, le=0.001, note="s, >= 1 kHz")
@@ -333,7 +340,13 @@ class Emulator:
         chunk); ``now`` (a SYNC arrived) brings the plant to the current wall time exactly.
         """
         target = self.clock.target_time_s()
-        self.max_lag_s = max(self.max_lag_s, target - self.t_s)
+        lag = target - self.t_s
+        self.max_lag_s = max(self.max_lag_s, lag)
+        if lag > self.config.realtime_max_lag_s and isinstance(self.clock, RealtimeClock):
+            skip = lag - self.config.realtime_max_lag_s  # time the plant could not simulate: skipped
+            self.clock.skip(skip)
+            self.stats["lag_skipped_ms"] += round(skip * 1e3)
+            target -= skip
         if not now:
             target = math.floor(target / CHUNK_S + 1e-9) * CHUNK_S
         self._advance_to(min(target, self.t_s + self.period_s))
