@@ -108,9 +108,13 @@ def test_commands_carry_their_sender_and_oversize_payloads_are_counted_unstored(
     other.put(KEY_COMMAND, b"x" * 5000)  # over MAX_COMMAND_BYTES
     other.put(KEY_OBSTACLES, b"y" * 100_000)  # over the obstacle cap
     cmds: list = []
-    assert _wait(lambda: cmds.extend(gw.commands.drain()) or len(cmds) >= 2)
+    assert _wait(lambda: cmds.extend(gw.commands.drain()) or len(cmds) >= 2, timeout_s=60.0)
     assert [c.sender for c in cmds] == ["operator.console-1", f"operator2@{str(other.zid())[:8]}"]
-    assert _wait(lambda: gw.commands.rejected["oversize"] == 1 and gw.obstacles.rejected["oversize"] == 1)
+    # generous: a 100 kB sample crosses the loopback link in pieces, slowly on a loaded CI machine
+    assert _wait(
+        lambda: gw.commands.rejected["oversize"] == 1 and gw.obstacles.rejected["oversize"] == 1,
+        timeout_s=60.0,
+    )
     assert gw.obstacles.drain() == [] and gw.commands.drain() == []
     pub.undeclare()
 
