@@ -110,7 +110,9 @@ def test_commands_carry_their_sender_and_oversize_payloads_are_counted_unstored(
     cmds: list = []
     assert _wait(lambda: cmds.extend(gw.commands.drain()) or len(cmds) >= 2, timeout_s=60.0)
     assert [c.sender for c in cmds] == ["operator.console-1", f"operator2@{str(other.zid())[:8]}"]
-    # generous: a 100 kB sample crosses the loopback link in pieces, slowly on a loaded CI machine
+    # generous: a 100 kB sample crosses the loopback link in pieces, slowly on a loaded CI machine; at
+    # least once (in the full suite the same oversize sample was counted twice: the point is that it is
+    # counted and never stored)
     assert _wait(
         lambda: gw.commands.rejected["oversize"] == 1 and gw.obstacles.rejected["oversize"] == 1,
         timeout_s=60.0,
