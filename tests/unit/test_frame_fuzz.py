@@ -7,8 +7,7 @@ import random
 from collections import Counter
 
 import can
-
-from tests.unit.test_service_gateway import _rig
+from test_service_gateway import _rig  # tests/unit is on sys.path (no __init__.py)
 
 N_FRAMES = 1_000_000
 
