@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -25,10 +26,28 @@ def cache_dir() -> Path:
     return Path(env) if env else Path.home() / ".cache" / "hil-gateway"
 
 
+CFLAGS = ("-O3", "-march=native")
+"""gcc flags: the generated code is straight-line floating point; -O3 -march=native halves the time of
+the RTI's condensing against -O2 (measured, docs/controller.md). ``$HIL_GATEWAY_CFLAGS`` overrides them
+(space-separated)."""
+
+
+def _cpu_id() -> str:
+    """The CPU model (part of a library's name: -march=native code must not load on another CPU)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith(("model name", "flags")):
+                return line
+    except OSError:
+        pass
+    return platform.machine()
+
+
 def compile_function(fn: ca.Function, enabled: bool = True) -> tuple[ca.Function, str]:
     """(function, how): the C-compiled version of ``fn`` if possible, else ``fn`` itself.
 
-    ``how`` is "compiled", "cached" or the reason the plain function is used.
+    ``how`` is "compiled", "cached" or the reason the plain function is used. The library's name hashes
+    the C source, the gcc flags and the CPU model.
     """
     if not enabled:
         return fn, "disabled"
@@ -41,7 +60,10 @@ def compile_function(fn: ca.Function, enabled: bool = True) -> tuple[ca.Function
         cg.add(fn)
         cg.generate(tmp + os.sep)
         src = Path(tmp, cname).read_bytes()
-        digest = hashlib.sha256(src).hexdigest()[:16]
+        env_flags = os.environ.get("HIL_GATEWAY_CFLAGS")
+        flags = tuple(env_flags.split()) if env_flags else CFLAGS
+        key = src + " ".join(flags).encode() + _cpu_id().encode()
+        digest = hashlib.sha256(key).hexdigest()[:16]
         folder = cache_dir()
         lib = folder / f"{fn.name()}_{digest}.so"
         how = "cached"
@@ -50,7 +72,7 @@ def compile_function(fn: ca.Function, enabled: bool = True) -> tuple[ca.Function
                 folder.mkdir(parents=True, exist_ok=True)
                 part = folder / f".{lib.name}.{os.getpid()}.part"
                 subprocess.run(
-                    [gcc, "-O2", "-fPIC", "-shared", str(Path(tmp, cname)), "-o", str(part)],
+                    [gcc, *flags, "-fPIC", "-shared", str(Path(tmp, cname)), "-o", str(part)],
                     check=True,
                     capture_output=True,
                     timeout=300,

@@ -76,10 +76,35 @@ class ControllerConfig:
     idle_block_weight: float = 1.0
     slip_weight: float = 30.0
     slip_scale_mps: float = 0.02
-    slip_deadband_mps: float = 0.02
+    slip_deadband_mps: float = 0.06
     traction_factor: float | None = 0.8
     stale_repeats: int = 0
     stale_speed_mps: float = 0.05
+    du_weight: float = 1.0
+    du_scale_nm: float = 0.02
+    guess_substeps: int = 4
+    first_stage_newton: int = 3
+    line_search: bool = True
+    merit_gap_weight: float = 1.0
+    merit_multiplier_factor: float = 1.5
+    merit_gap_tol: float = 1.0
+    armijo_eta: float = 1e-4
+    max_backtracks: int = 3
+    diverge_pos_m: float = 1.0
+    diverge_speed_mps: float = 5.0
+    diverge_slip_mps: float = 0.5
+    cost_growth_factor: float = 100.0
+    cost_growth_cycles: int = 3
+    reinit_on_divergence: bool = True
+    integral_gain_along_1ps: float = 0.2
+    integral_gain_lateral_1ps: float = 0.0
+    integral_gain_heading_radpms: float = 0.04
+    heading_gain_radpm: float = 0.3
+    lateral_filter_s: float = 0.5
+    integral_min_speed_mps: float = 0.1
+    integral_limit_m: float = 0.3
+    integral_limit_rad: float = 0.05
+    integral_freeze_m: float = 0.3
 
     def validate(self) -> None:
         """Raise ValueError on an inconsistent configuration."""

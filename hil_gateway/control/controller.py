@@ -73,6 +73,7 @@ class ControllerStats:
     zero_torque: int = 0
     last_status: str = ""
     statuses: dict = field(default_factory=dict)
+    safeguard: dict = field(default_factory=dict)
 
 
 class EventMpcController:
@@ -111,6 +112,9 @@ class EventMpcController:
         self._fallback_run = 0  # consecutive fallback cycles
         self._repeats = 0  # consecutive cycles with a bit-identical state
         self._stop_request_m: float | None = None  # nearest stop already applied to the time law, m
+        self._integral_m = np.zeros(2)  # integrated path-frame error [along, lateral], m s
+        self._lat_filt = 0.0  # low-passed lateral error, m
+        self._t = 0.0
 
     # ---- reference ------------------------------------------------------------------------------
     def time_of_s(self, s_m: float) -> float:
@@ -195,10 +199,84 @@ class EventMpcController:
             s_stop_m=max(s_stop, s_now + brake_m),
         )
 
-    def _initial_guess(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        u0 = np.zeros((self.cfg.nc_steps, N_U))
+    def _initial_guess(
+        self, x0: np.ndarray, p: np.ndarray, u_hold: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Cold-start guess: ``u_hold`` (default zero torque, clipped to the bounds) held over the horizon
+        and the states of its rollout from x0."""
+        u = np.zeros(N_U) if u_hold is None else np.asarray(u_hold, float)
+        u0 = np.tile(np.clip(u, self.cfg.u_min_nm, self.cfg.u_max_nm), (self.cfg.nc_steps, 1))
         X = self.model.rollout(x0, u0, p)
         return u0, X
+
+    def _integral_reference(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+        """The MPC's target: x_ref shifted by the integral action (offset-free tracking).
+
+        The path-frame error of the measured pose, e = [along, lateral] (m), is integrated while it is
+        below ``integral_freeze_m`` and the previous cycle was not a fallback; the target poses over the
+        whole horizon are shifted by -k_i int e (k_i = ``integral_gain_along_1ps`` /
+        ``integral_gain_lateral_1ps``, clamped to ``integral_limit_m``) in each pose's own path frame. A
+        constant disturbance (steering bias, slope, friction change) then leaves no steady position error:
+        the integral grows until the MPC's proportional action holds it (docs/controller.md).
+        """
+        cfg = self.cfg
+        k = np.array([cfg.integral_gain_along_1ps, cfg.integral_gain_lateral_1ps])
+        if not (np.any(k > 0.0) or cfg.integral_gain_heading_radpms > 0.0 or cfg.heading_gain_radpm > 0.0):
+            return x_ref
+        c, s = math.cos(x_ref[0, 2]), math.sin(x_ref[0, 2])
+        ex, ey = x[0] - x_ref[0, 0], x[1] - x_ref[0, 1]
+        e = np.array([c * ex + s * ey, -s * ex + c * ey])
+        moving = float(self.law.v_at(self._t)) > cfg.integral_min_speed_mps
+        if np.max(np.abs(e)) < cfg.integral_freeze_m and self._fallback_run == 0 and moving:
+            self._integral_m = self._integral_m + cfg.dt_s * e
+            lim = np.divide(cfg.integral_limit_m, k, out=np.full(2, np.inf), where=k > 0.0)
+            if cfg.integral_gain_heading_radpms > 0.0:
+                lim[1] = min(lim[1], cfg.integral_limit_rad / cfg.integral_gain_heading_radpms)
+            self._integral_m = np.clip(self._integral_m, -lim, lim)
+        shift = -k * self._integral_m
+        out = x_ref.copy()
+        cs, sn = np.cos(x_ref[:, 2]), np.sin(x_ref[:, 2])
+        out[:, 0] += cs * shift[0] - sn * shift[1]
+        out[:, 1] += sn * shift[0] + cs * shift[1]
+        a = min(1.0, cfg.dt_s / max(cfg.lateral_filter_s, 1e-9))
+        self._lat_filt += a * (
+            float(np.clip(e[1], -cfg.integral_freeze_m, cfg.integral_freeze_m)) - self._lat_filt
+        )
+        dpsi = (
+            cfg.heading_gain_radpm * self._lat_filt + cfg.integral_gain_heading_radpms * self._integral_m[1]
+        )
+        out[:, 2] -= np.clip(dpsi, -cfg.integral_limit_rad, cfg.integral_limit_rad)
+        return out
+
+    def _count(self, counts: dict) -> None:
+        for k, v in counts.items():
+            self.stats.safeguard[k] = self.stats.safeguard.get(k, 0) + v
+
+    def _solve(self, data: StageData) -> SolveResult:
+        """RTI (or IPOPT) from the warm start; a diverging plan re-initialises once from a safe guess (the
+        last applied torque held, rolled out from the measured state) with the start-up iterations."""
+        first = self._U is None
+        if first:
+            Ubar, Xbar = self._initial_guess(data.x0, data.p)
+            self.solver.reset()
+        else:
+            Ubar, Xbar = self._U, self._X
+        iters = self.cfg.startup_iterations if first else self.cfg.rti_iterations
+        res = self.solver.solve(data, Ubar, Xbar, iterations=iters)
+        self._count(res.info.get("safeguard", {}))
+        if not res.ok and res.status.startswith("diverging plan") and self.cfg.reinit_on_divergence:
+            self._count({"reinit": 1})
+            self.solver.reset()
+            Ubar, Xbar = self._initial_guess(data.x0, data.p, self._last_u if not first else None)
+            res2 = self.solver.solve(data, Ubar, Xbar, iterations=self.cfg.startup_iterations)
+            self._count(res2.info.get("safeguard", {}))
+            if res2.ok:
+                res2.status = f"ok (re-initialised after {res.status})"
+                return res2
+            self._count({"reinit_failed": 1})
+            res2.status = f"{res.status}; re-initialisation failed: {res2.status}"
+            return res2
+        return res
 
     def step(self, t_s: float, x: np.ndarray, obstacles: Sequence[ObstacleEvent] = ()) -> ControlCommand:
         """One control cycle at time t_s (s) with measured state x (10,), see the module docstring."""
@@ -230,15 +308,12 @@ class EventMpcController:
             x_use[2] = x_ref[0, 2] + wrap_angle(x_use[2] - x_ref[0, 2])
         res: SolveResult | None = None
         if x_use is not None:
-            first = self._U is None
-            if first:
-                Ubar, Xbar = self._initial_guess(x_use, p)
-            else:
-                Ubar, Xbar = self._U, self._X
-            data = StageData(x0=x_use, x_ref=x_ref, p=p, n_eff=n_eff)
-            iters = self.cfg.startup_iterations if first else self.cfg.rti_iterations
+            u_prev = self._last_u if self.stats.cycles > 1 else None  # the torque applied last cycle
+            self._t = t_s
+            x_target = self._integral_reference(x_use, x_ref)
+            data = StageData(x0=x_use, x_ref=x_target, p=p, n_eff=n_eff, u_prev=u_prev)
             try:
-                res = self.solver.solve(data, Ubar, Xbar, iterations=iters)
+                res = self._solve(data)
                 ok, status, iterations = res.ok, res.status, res.iterations
             except Exception as e:  # the control loop must get a command whatever happens
                 res, ok, status = None, False, f"solver exception: {type(e).__name__}: {e}"

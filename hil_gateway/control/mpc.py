@@ -1,25 +1,38 @@
 """The MPC problem (eqs 12-15) and its two solvers: real-time iteration (RTI) and the IPOPT baseline.
 
-Prediction model: the model's ``continuous_dynamics`` (smooth variant), discretised at h = dt_s with
-the linearly-implicit (Rosenbrock) Euler step, which is L-stable for the stiff wheel-slip modes::
+Prediction model: the model's ``continuous_dynamics`` (smooth variant), discretised at h = dt_s by the
+implicit (backward) Euler step, which is L-stable and keeps the stiff wheel-slip modes at their
+quasi-steady state::
 
-    F(x, u, p) = x + (I - h A)^-1 h f(x, u, p),   A = df/dx (x, u, p)
+    x_{k+1} = F(x_k, u_k, p_k)   defined by   G = x_{k+1} - x_k - h f(x_{k+1}, u_k, p_k) = 0
+
+Its sensitivities are exact (implicit function theorem at the solution z = F(x, u, p))::
+
+    dF/dx = M(z)^-1,   dF/du = M(z)^-1 h B(z),   M(z) = I - h A(z),   A = df/dx, B = df/du
+
+(Before, the step was the linearly-implicit Euler F = x + (I - hA(x))^-1 h f(x) with the dA/dx terms
+dropped from its sensitivities; that map itself is chaotic in turns of radius <= 4 m at h = 20 ms:
+the wheel speeds jump by tens of rad/s from step to step while the true dynamics settle. See
+docs/controller.md "Prediction model".)
 
 Problem at cycle j (inputs blocked: u_k = U_min(k, Nc-1)); N = Np, N_eff = horizon after the cut (eq 13)::
 
-    min   sum_{k=1..N_eff} e_k' Q e_k + sum_{k=0..N_eff-1} u_k' R u_k + e_N_eff' S e_N_eff      (eq 12, 14)
-    s.t.  x_0 = x(t_j),  x_{k+1} = F(x_k, u_k, p_k),  u_min <= U <= u_max                       (eq 15)
+    min   sum_{k=1..N_eff} e_k' Q e_k + sum_{k=0..N_eff-1} u_k' R u_k + e_N_eff' S e_N_eff    (eq 12, 14)
+          + w_s sum (|sigma_k| - db)_+^2 + w_du sum |u_k - u_{k-1}|^2                        (chi, rate)
+    s.t.  x_0 = x(t_j),  G(x_{k+1}, x_k, u_k, p_k) = 0,  u_min <= U <= u_max                    (eq 15)
 
 with e_k = [X, Y, psi]_k - x*(t_j + k h) (normalised, see ControllerConfig). p_k carries the per-stage
 steering (eqs 1-2) and track width d(t_j + k h): constant while Gamma = 0, varying while Gamma = 1.
 
-RTI: one SQP step per cycle, Gauss-Newton Hessian, linearised along the shifted previous trajectory
-(multiple-shooting points, one mapped CasADi call for all stages), condensed to a dense QP in the
-Nc*4 blocked inputs and solved by a dense active-set QP (daqp). The stage Jacobians use the implicit-
-Euler sensitivities dF/dx ~ (I - hA)^-1, dF/du ~ (I - hA)^-1 h B (the dA/dx terms are dropped; the
-residuals are exact, so the closed loop still follows the true F).
+RTI: one Gauss-Newton SQP step per cycle on the multiple-shooting form (the states are iterates, so
+each cycle also takes one Newton step on the implicit-Euler equations), linearised along the shifted
+previous trajectory. Linearisation, condensing and the Gauss-Newton rows run in one C-generated
+CasADi function (``RtiFunctions.lin``); the Hessian J'J is one BLAS call and the QP is dense in the
+Nc*4 blocked inputs (Cholesky if the bounds are inactive, else daqp). A safeguard backtracks the step
+on a merit function (cost + shooting-gap residual) and rejects diverging plans (see ``RtiSolver``).
 
-IPOPT: the same multiple-shooting NLP with the exact F as equality constraints, solved to convergence.
+IPOPT: the same multiple-shooting NLP with the implicit-Euler residuals as equality constraints,
+solved to convergence.
 """
 
 from __future__ import annotations
@@ -38,6 +51,11 @@ from hil_gateway.model.params import RobotParams
 OUT_IDX = (0, 1, 2)
 """State indices of the tracked outputs [X, Y, psi]."""
 
+N_ROWS = 3 + N_U
+"""Gauss-Newton residual rows per stage: 3 tracked outputs + 4 slip velocities."""
+
+_WHEEL_SIGNS = ((1.0, 1.0), (-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0))
+
 
 @dataclass
 class StageData:
@@ -48,17 +66,25 @@ class StageData:
         x_ref: (N+1, 3) reference [X, Y, psi] at t_j + k h.
         p: (N, 6) stage parameters (steering rad x4, track m, grade rad).
         n_eff: horizon length after the cut, steps.
+        u_prev: (4,) torque applied in the previous cycle, N m (input-rate penalty); None: no penalty on
+            the first input's change.
     """
 
     x0: np.ndarray
     x_ref: np.ndarray
     p: np.ndarray
     n_eff: int
+    u_prev: np.ndarray | None = None
 
 
 @dataclass
 class SolveResult:
-    """Outcome of one solve: blocked inputs U (Nc, 4), predicted states X (N+1, 10), status."""
+    """Outcome of one solve: blocked inputs U (Nc, 4), predicted states X (N+1, 10), status.
+
+    ``info`` carries ``qp_status``, the step size ``alpha``, the merit values and ``safeguard``: counts
+    per reason for this solve (``backtrack``, ``step_rejected``, ``diverged_nonfinite``, ``diverged_far``,
+    ``diverged_slip``, ``cost_growth``).
+    """
 
     U: np.ndarray
     X: np.ndarray
@@ -89,6 +115,14 @@ def weights(cfg: ControllerConfig) -> tuple[np.ndarray, np.ndarray, float]:
     return q, cfg.s_factor * q, cfg.r_u / cfg.torque_scale_nm**2
 
 
+def state_scales(cfg: ControllerConfig, params: RobotParams) -> np.ndarray:
+    """(10,) scale of each state for residual norms: position, yaw, velocity (slip scale), yaw rate
+    (slip scale / 1 m), wheel speed (slip scale / R)."""
+    v = cfg.slip_scale_mps
+    w = v / params.wheel_radius_m
+    return np.array([cfg.pos_scale_m, cfg.pos_scale_m, cfg.yaw_scale_rad, v, v, v, w, w, w, w])
+
+
 def slip_velocity_rows(p: np.ndarray, params: RobotParams) -> np.ndarray:
     """(n, 4, 10) matrices C with C x = omega_i R - v_wx,i per wheel (longitudinal slip velocity, m/s).
 
@@ -98,7 +132,7 @@ def slip_velocity_rows(p: np.ndarray, params: RobotParams) -> np.ndarray:
     n = p.shape[0]
     C = np.zeros((n, N_U, N_X))
     half_l = 0.5 * params.wheelbase_m
-    for i, (sx, sy) in enumerate(((1.0, 1.0), (-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0))):
+    for i, (sx, sy) in enumerate(_WHEEL_SIGNS):
         xi, yi = sx * half_l, sy * 0.5 * p[:, 4]
         c, s = np.cos(p[:, i]), np.sin(p[:, i])
         C[:, i, 3] = -c
@@ -108,66 +142,309 @@ def slip_velocity_rows(p: np.ndarray, params: RobotParams) -> np.ndarray:
     return C
 
 
-class PredictionModel:
-    """Stage functions of the prediction model, built once per (params, surface, dt).
+def _slip_rows_sx(p: ca.SX, params: RobotParams) -> ca.SX:
+    """Symbolic (4, 10) slip-velocity rows, as ``slip_velocity_rows`` for one stage."""
+    C = ca.SX(N_U, N_X)
+    half_l = 0.5 * params.wheelbase_m
+    for i, (sx, sy) in enumerate(_WHEEL_SIGNS):
+        xi, yi = sx * half_l, sy * 0.5 * p[4]
+        c, s = ca.cos(p[i]), ca.sin(p[i])
+        C[i, 3] = -c
+        C[i, 4] = -s
+        C[i, 5] = c * yi - s * xi
+        C[i, 6 + i] = params.wheel_radius_m
+    return C
 
-    ``stage_map`` evaluates [f | df/dx | df/du] at all N stage points in one call; with ``compile=True``
-    it is C-generated and built with gcc into the cache folder (hil_gateway.control.compiled).
+
+def _ad_sparsity() -> list[tuple[int, int]]:
+    """Structural non-zeros of dF/dx = (I - hA)^-1: X, Y do not act on the dynamics and the body and
+    wheel states do not depend on the pose, so the inverse is block upper triangular (75 of 100)."""
+    nz = [(0, 0), (1, 1)]
+    nz += [(i, j) for i in (0, 1) for j in range(2, N_X)]
+    nz += [(2, j) for j in range(2, N_X)]
+    nz += [(i, j) for i in range(3, N_X) for j in range(3, N_X)]
+    return nz
+
+
+class PredictionModel:
+    """Implicit-Euler prediction model and its C-generated functions, built once per (params, surface, cfg).
+
+    Functions (CasADi; ``compile=True`` C-generates and builds them with gcc, hil_gateway.control.compiled):
+        ``residual(z, x, u, p)``: G = z - x - h f(z, u, p) (the implicit-Euler equation).
+        ``stage(x, z, u, p)``: [z - M^-1 G | M^-1 | M^-1 h B] at the guess z of x_{k+1}: one Newton step
+            on G and the exact sensitivities (10, 15).
+        ``guess_step(x, u, p)``: ``guess_substeps`` linearly-implicit Euler sub-steps of h / substeps: an
+            accurate explicit integration, used only to make initial guesses (cold start, the new last
+            node of the shifted trajectory); the RTI then solves G = 0 by its Newton steps.
+        ``rollout``: ``guess_step`` accumulated over the N stages (one call).
+        ``step(x, u, p)``: F(x, u, p), G = 0 solved to 1e-12 by Newton (tests, reference).
     """
 
     def __init__(self, params: RobotParams, surface: str, cfg: ControllerConfig, compile: bool = True):
         self.cfg = cfg
         self.params = params
-        self.h = cfg.dt_s
+        self.h = h = cfg.dt_s
+        self.compile = compile
         x = ca.SX.sym("x", N_X)
         u = ca.SX.sym("u", N_U)
         p = ca.SX.sym("p", N_P)
-        f = continuous_dynamics(x, u, p, params, surface, smooth=True)
-        A = ca.jacobian(f, x)
-        B = ca.jacobian(f, u)
-        M = ca.SX.eye(N_X) - self.h * A
-        # one sparse symbolic solve gives the step and both sensitivities (A is sparse: 44 of 100)
-        sol = ca.solve(M, ca.horzcat(self.h * f, ca.SX.eye(N_X), self.h * B))
-        self.F = ca.Function("F_rosenbrock", [x, u, p], [x + sol[:, 0]])
-        self.stage = ca.Function("hil_stage", [x, u, p], [ca.densify(ca.horzcat(x + sol[:, 0], sol[:, 1:]))])
-        stage_map = self.stage.map(f"hil_stage_map_{cfg.np_steps}", "serial", cfg.np_steps, [], [])
-        self.stage_map, self.build = compile_function(stage_map, compile)
-        self._stage = BufferedFunction(self.stage_map)
+        z = ca.SX.sym("z", N_X)
+        f_x = continuous_dynamics(x, u, p, params, surface, smooth=True)
+        A_x = ca.jacobian(f_x, x)
+        self.f = ca.Function("hil_f", [x, u, p], [f_x])
+        fz = ca.substitute(f_x, x, z)
+        Az = ca.substitute(A_x, x, z)
+        Bz = ca.substitute(ca.jacobian(f_x, u), x, z)
+        G = z - x - h * fz
+        M = ca.SX.eye(N_X) - h * Az
+        sol = ca.solve(M, ca.horzcat(G, ca.SX.eye(N_X), h * Bz))
+        self.residual = ca.Function("hil_be_residual", [z, x, u, p], [G])
+        self.stage = ca.Function(
+            "hil_be_stage", [x, z, u, p], [ca.densify(ca.horzcat(z - sol[:, 0], sol[:, 1:]))]
+        )
+        ns = max(1, int(cfg.guess_substeps))
+        xk = x
+        for _ in range(ns):
+            fk = ca.substitute(f_x, x, xk)
+            Mk = ca.SX.eye(N_X) - (h / ns) * ca.substitute(A_x, x, xk)
+            xk = xk + ca.solve(Mk, (h / ns) * fk)
+        self.guess_step = ca.Function("hil_guess_step", [x, u, p], [xk])
+        rollout = self.guess_step.mapaccum(f"hil_rollout_{cfg.np_steps}", cfg.np_steps)
+        self.rollout_fn, self.build = compile_function(rollout, compile)
+        self._rollout = BufferedFunction(self.rollout_fn)
+        tail = ca.Function("hil_guess_tail", [x, u, p], [xk])
+        self.tail_fn, _ = compile_function(tail, compile)
+        self._tail = BufferedFunction(self.tail_fn)
+        self._rf = ca.rootfinder(
+            "hil_be_newton",
+            "newton",
+            ca.Function("be_res", [z, ca.vertcat(x, u, p)], [G]),
+            {"abstol": 1e-12, "max_iter": 100, "error_on_fail": False},
+        )
+        self.scales = state_scales(cfg, params)
 
-    def linearise(self, Xb: np.ndarray, Ub: np.ndarray, P: np.ndarray):
-        """At stage points (N, 10), inputs (N, 4), params (N, 6): F (N, 10), Ad (N, 10, 10), Bd (N, 10, 4).
+    def step(
+        self, x: np.ndarray, u: np.ndarray, p: np.ndarray, guess: np.ndarray | None = None
+    ) -> np.ndarray:
+        """F(x, u, p): the implicit-Euler step solved by Newton from ``guess`` (default: the sub-stepped
+        explicit guess); raises RuntimeError if G = 0 is not met within 1e-9 (scaled)."""
+        z0 = self.guess(x, u, p) if guess is None else np.asarray(guess, float)
+        z = np.asarray(self._rf(z0, np.concatenate([x, u, p]))).ravel()
+        r = np.asarray(self.residual(z, x, u, p)).ravel() / self.scales
+        if not (np.all(np.isfinite(z)) and np.max(np.abs(r)) < 1e-9):
+            raise RuntimeError(f"implicit Euler step not solved (scaled residual {np.max(np.abs(r)):.3g})")
+        return z
 
-        Ad = (I - hA)^-1 and Bd = (I - hA)^-1 h B (implicit-Euler sensitivities, see module docstring).
-        """
-        n = Xb.shape[0]
-        (out,) = self._stage.call(Xb.T, Ub.T, P.T)
-        blk = out.reshape(N_X, n, 1 + N_X + N_U).transpose(1, 0, 2)
-        return blk[:, :, 0], blk[:, :, 1 : 1 + N_X], blk[:, :, 1 + N_X :]
+    def sensitivities(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(F, dF/dx (10, 10), dF/du (10, 4)): the exact step and its exact derivatives (IFT at z = F)."""
+        z = self.step(x, u, p)
+        out = np.asarray(self.stage(x, z, u, p))
+        return z, out[:, 1 : 1 + N_X], out[:, 1 + N_X :]
 
-    def step(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """One prediction step F(x, u, p)."""
-        return np.asarray(self.F(x, u, p)).ravel()
+    def guess(self, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """The sub-stepped explicit guess of x_{k+1} (not the implicit-Euler solution)."""
+        (out,) = self._tail.call(x, u, p)
+        return out.ravel().copy()
 
     def rollout(self, x0: np.ndarray, U: np.ndarray, P: np.ndarray) -> np.ndarray:
-        """States (N+1, 10) under the blocked inputs U (Nc, 4)."""
+        """States (N+1, 10) of the guess integrator under the blocked inputs U (Nc, 4), one call."""
         idx = block_index(self.cfg)
-        X = np.empty((self.cfg.np_steps + 1, N_X))
-        X[0] = x0
-        for k in range(self.cfg.np_steps):
-            X[k + 1] = self.step(X[k], U[idx[k]], P[k])
-        return X
+        (out,) = self._rollout.call(x0, U[idx].T, P.T)
+        return np.vstack([x0, out.T])
+
+
+class RtiFunctions:
+    """The C-generated per-cycle function of the RTI: linearisation, condensing, Gauss-Newton rows.
+
+    ``lin(X, Us, P, Xr, Wq, Ws, db, tail)`` with X (10, N+1) the linearisation points (X[:, 0] = x0),
+    Us (4, N) stage inputs, P (6, N), Xr (3, N) the reference at k = 1..N, Wq (3, N) square roots of the
+    output weights (0 beyond the cut, Q + S at N_eff), Ws (1, N) square roots of the slip weight, db the
+    slip dead band (m/s) and tail (0/1: replace X[:, N] by the guess step from X[:, N-1]) returns
+
+    - ``J`` (7 nb, N): column k is vec(J_{k+1}') with J_{k+1} (7, nb) the weighted Gauss-Newton rows of
+      stage k+1 (outputs, slip velocities outside the dead band) w.r.t. the blocked inputs,
+    - ``R`` (17, N): column k = [r_{k+1} (7) weighted residuals at dU = 0; xz_{k+1} (10)],
+    - ``G`` (10 nb + 10, N): column k = [vec(dx_{k+1}/dU); g_{k+1}],
+    - ``X`` (10, N+1): the linearisation points actually used (tail replaced if asked).
+
+    Condensing (forward, one accumulation over the stages in C)::
+
+        dx_{k+1} = Ad_k dx_k + Bd_k E_k dU + c_k,   c_k = (z_k - M_k^-1 G_k) - z_k,   dx_0 = 0
+
+    so that x_{k+1} = X_{k+1} + g_{k+1} + G_{k+1} dU (g: the Newton step on the gaps). The Hessian
+    J'J and gradient J'r are formed by one BLAS call each in numpy (``RtiSolver``).
+
+    ``merit(X, Us, P, Xr, Wq, Ws, db)`` returns (2, N): row 0 the scaled l1 norm of G_k (shooting
+    gaps of the implicit-Euler equations), row 1 the stage cost (outputs and slip, dead band).
+    """
+
+    def __init__(self, model: PredictionModel, cfg: ControllerConfig):
+        N, Nc, nb = cfg.np_steps, cfg.nc_steps, cfg.nc_steps * N_U
+        params = model.params
+        idx = block_index(cfg)
+        # ---- one stage of the forward accumulation (SX, straight-line code) ---------------------------
+        Gm = ca.SX.sym("G", N_X, nb)
+        gv = ca.SX.sym("g", N_X)
+        st = ca.SX.sym("st", N_X, 1 + N_X + N_U)  # [Fhat | Ad | Bd] of the stage
+        xl = ca.SX.sym("xl", N_X)  # linearisation point X_{k+1}
+        eb = ca.SX.sym("eb", 1, Nc)  # one-hot block of the stage
+        pk = ca.SX.sym("pk", N_P)
+        xr = ca.SX.sym("xr", 3)
+        wq = ca.SX.sym("wq", 3)
+        ws = ca.SX.sym("ws")
+        db = ca.SX.sym("db")
+        Ad = ca.SX(N_X, N_X)
+        for i, j in _ad_sparsity():
+            Ad[i, j] = st[i, 1 + j]
+        Bd = st[:, 1 + N_X :]
+        c = st[:, 0] - xl
+        Gn = ca.mtimes(Ad, Gm) + ca.kron(eb, Bd)
+        gn = ca.mtimes(Ad, gv) + c
+        xz = xl + gn
+        C = _slip_rows_sx(pk, params)
+        s = ca.mtimes(C, xz)
+        act = ca.fabs(s) > db
+        rs = ca.if_else(act, s - ca.sign(s) * db, 0.0)
+        wsa = ws * act
+        Jk = ca.vertcat(wq * Gn[:3, :], wsa * ca.mtimes(C, Gn))  # (7, nb)
+        rk = ca.vertcat(wq * (xz[:3] - xr), wsa * rs)
+        qk = ca.vertcat(wq**2 * (xz[:3] - xr), ca.SX.zeros(N_X - 3)) + ca.mtimes(
+            C.T, wsa**2 * rs
+        )  # dJ/dx / 2
+        acc = ca.vertcat(ca.vec(Gn), gn)
+        step = ca.Function(
+            "hil_rti_acc_step",
+            [ca.vertcat(ca.vec(Gm), gv), ca.vertcat(ca.vec(st), xl, eb.T, pk, xr, wq, ws, db)],
+            [acc, ca.vec(Jk.T), ca.vertcat(rk, xz, qk)],
+        )
+        accum = step.mapaccum("hil_rti_acc", N)
+        # backward (adjoint) pass for the merit's penalty weights: lambda_k = q_k + Ad_k' lambda_{k+1};
+        # nu_k = Ad_k' lambda_{k+1} is the multiplier of the gap G_k (dG_k/dx_{k+1} = M_k = Ad_k^-1)
+        lam = ca.SX.sym("lam", N_X)
+        qb = ca.SX.sym("qb", N_X)
+        nu = ca.mtimes(Ad.T, lam)
+        bstep = ca.Function("hil_rti_adj_step", [lam, ca.vertcat(ca.vec(st), qb)], [qb + nu, nu])
+        baccum = bstep.mapaccum("hil_rti_adj", N)
+        # ---- the MX function of one cycle -------------------------------------------------------------
+        X = ca.MX.sym("X", N_X, N + 1)
+        Us = ca.MX.sym("Us", N_U, N)
+        P = ca.MX.sym("P", N_P, N)
+        Xr = ca.MX.sym("Xr", 3, N)
+        Wq = ca.MX.sym("Wq", 3, N)
+        Ws = ca.MX.sym("Ws", 1, N)
+        dbm = ca.MX.sym("db")
+        tail = ca.MX.sym("tail")
+        xt = model.guess_step(X[:, N - 1], Us[:, N - 1], P[:, N - 1])
+        xN = ca.if_else(tail > 0.5, xt, X[:, N])
+        # first stage solved by Newton from the measured state (kept only if it lowers the residual): a
+        # noisy x0 (body velocity vs wheel speeds) puts the stiff slip modes of stage 0 into the tire's
+        # non-linear range, where one Newton step leaves a large gap; the later nodes then move smoothly
+        z1 = X[:, 1]
+        for _ in range(cfg.first_stage_newton):
+            z1 = model.stage(X[:, 0], z1, Us[:, 0], P[:, 0])[:, 0]
+        inv_s = ca.DM(1.0 / model.scales)
+        r_old = ca.sumsqr(model.residual(X[:, 1], X[:, 0], Us[:, 0], P[:, 0]) * inv_s)
+        r_new = ca.sumsqr(model.residual(z1, X[:, 0], Us[:, 0], P[:, 0]) * inv_s)
+        x1 = ca.if_else(r_new < r_old, z1, X[:, 1])
+        Xu = ca.horzcat(X[:, :1], x1, X[:, 2:N], xN) if N > 1 else ca.horzcat(X[:, :1], xN)
+        stage_map = model.stage.map(N, "serial")
+        S = stage_map(Xu[:, :N], Xu[:, 1:], Us, P)  # (10, 15 N)
+        Sv = ca.reshape(S, N_X * (1 + N_X + N_U), N)  # column k = vec of stage k's block
+        E = np.zeros((Nc, N))
+        E[idx, np.arange(N)] = 1.0
+        D = ca.vertcat(Sv, Xu[:, 1:], ca.DM(E), P, Xr, Wq, Ws, ca.repmat(dbm, 1, N))
+        Gacc, Jout, Rout = accum(ca.DM.zeros(N_X * nb + N_X, 1), D)
+        Q = Rout[N_ROWS + N_X :, :]  # q_1..q_N
+        rev = list(range(N - 1, -1, -1))
+        Qb = ca.horzcat(ca.MX.zeros(N_X, 1), Q[:, : N - 1])  # q_i for stage i = 0..N-1 (q_0 = 0)
+        _, Nu = baccum(Q[:, N - 1], ca.vertcat(Sv, Qb)[:, rev])
+        Nu = Nu[:, rev]  # nu_0..nu_{N-1}
+        # ---- merit: |gaps| and stage cost at a trial point (and at the linearisation point, in lin) ---
+        x = ca.SX.sym("x", N_X)
+        z = ca.SX.sym("z", N_X)
+        u = ca.SX.sym("u", N_U)
+        Gk = model.residual(z, x, u, pk)
+        gap = ca.fabs(Gk)
+        sz = ca.mtimes(_slip_rows_sx(pk, params), z)
+        ex = ca.fmax(ca.fabs(sz) - db, 0.0)
+        cost = ca.sumsqr(wq * (z[:3] - xr)) + ws**2 * ca.sumsqr(ex)
+        mstage = ca.Function("hil_merit_stage", [x, z, u, pk, xr, wq, ws, db], [ca.vertcat(gap, cost)])
+        mmap = mstage.map(N, "serial")
+        # exact-penalty weights from the gap multipliers (q is half the cost gradient), floored per state
+        Mu = cfg.merit_multiplier_factor * 2.0 * ca.fabs(Nu) + ca.repmat(
+            ca.DM(cfg.merit_gap_weight / model.scales), 1, N
+        )
+        mask = Wq[0, :] > 0  # stages inside the cut horizon
+
+        def merit_terms(Xm, Um):
+            m = mmap(Xm[:, :N], Xm[:, 1:], Um, P, Xr, Wq, Ws, ca.repmat(dbm, 1, N))
+            return ca.sum2(mask * m[N_X, :]), ca.sum2(mask * ca.sum1(Mu * m[:N_X, :]))
+
+        J0, pen0 = merit_terms(Xu, Us)
+        X0m = ca.MX.sym("X0", N_X, N + 1)
+        dXm = ca.MX.sym("dX", N_X, N + 1)
+        am = ca.MX.sym("alpha")
+        Mum = ca.MX.sym("Mu", N_X, N)
+        m_t = mmap(
+            X0m[:, :N] + am * dXm[:, :N],
+            X0m[:, 1:] + am * dXm[:, 1:],
+            Us,
+            P,
+            Xr,
+            Wq,
+            Ws,
+            ca.repmat(dbm, 1, N),
+        )
+        mer = ca.Function(
+            f"hil_rti_merit_{N}",
+            [X0m, dXm, am, Us, P, Xr, Wq, Ws, dbm, Mum],
+            [ca.vertcat(ca.sum2(mask * m_t[N_X, :]), ca.sum2(mask * ca.sum1(Mum * m_t[:N_X, :])))],
+        )
+        name = f"hil_rti_lin_{N}_{Nc}"
+        lin = ca.Function(
+            name, [X, Us, P, Xr, Wq, Ws, dbm, tail], [Jout, Rout, Gacc, Xu, Mu, ca.vertcat(J0, pen0)]
+        )
+        self.lin_fn, self.build = compile_function(lin, model.compile)
+        self.lin = BufferedFunction(self.lin_fn)
+        self.merit_fn, _ = compile_function(mer, model.compile)
+        self.merit = BufferedFunction(self.merit_fn)
 
 
 class RtiSolver:
-    """Real-time iteration with a condensed dense QP in the blocked inputs (see module docstring)."""
+    """Real-time iteration with a condensed dense QP in the blocked inputs and a safeguard.
+
+    One cycle (``_iterate``): linearise at the shifted previous trajectory and condense (one compiled
+    call), H = J'J + R + input-rate terms, QP, then the safeguard:
+
+    - step-size control: the full step (alpha = 1) is accepted if the merit phi = J + mu theta (J the
+      cost, theta the scaled l1 norm of the implicit-Euler gaps, mu = ``merit_gap_weight``) decreases by
+      at least eta alpha times the decrease the linear model predicts (Armijo); otherwise alpha is halved
+      up to ``max_backtracks`` times (``backtrack`` counted); if no alpha passes, the step is rejected
+      (``step_rejected``) and the plan counts as diverging;
+    - plan checks on the accepted trajectory: non-finite (``diverged_nonfinite``), a predicted pose more
+      than ``diverge_pos_m`` further from the reference than the measured one or a speed beyond
+      ``diverge_speed_mps`` (``diverged_far``), a slip velocity beyond ``diverge_slip_mps``
+      (``diverged_slip``), the cost growing by ``cost_growth_factor`` for ``cost_growth_cycles`` cycles
+      in a row (``cost_growth``).
+
+    A diverging plan returns ok = False with the reason; the controller then re-initialises from a safe
+    guess and, if that fails too, applies its fallback (controller.EventMpcController).
+    """
 
     def __init__(self, model: PredictionModel, cfg: ControllerConfig):
         self.model = model
         self.cfg = cfg
+        self.fns = RtiFunctions(model, cfg)
         self.nb = cfg.nc_steps * N_U
         self.idx = block_index(cfg)
         self.q, self.s, self.r = weights(cfg)
         self.w_slip = cfg.slip_weight / cfg.slip_scale_mps**2
+        self.w_du = cfg.du_weight / cfg.du_scale_nm**2
+        self._du_cache: dict[int, np.ndarray] = {}
+        self._counts_cache: dict[int, np.ndarray] = {}
+        self._out_rows = np.tile(np.arange(N_ROWS) < 3, cfg.np_steps)
+        self._cost_growth_run = 0
+        self._last_cost: float | None = None
         opts: dict = {"print_time": False}
         if cfg.qp_solver == "qpoases":
             opts.update(printLevel="none", sparse=False)
@@ -180,17 +457,90 @@ class RtiSolver:
             opts,
         )
 
+    def reset(self) -> None:
+        """Forget the cycle-to-cycle state of the safeguard (cold start)."""
+        self._cost_growth_run = 0
+        self._last_cost = None
+
     def solve(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, iterations: int = 1) -> SolveResult:
-        """RTI step(s) from the guess (Ubar (Nc, 4), Xbar (N+1, 10)); never raises on numerical trouble."""
+        """RTI step(s) from the guess (Ubar (Nc, 4), Xbar (N+1, 10)); never raises on numerical trouble.
+
+        The first iteration replaces the guess's last node by the guess step from the one before (the
+        shifted trajectory repeats its last node); later iterations keep their own iterates.
+        """
         res = None
-        for _ in range(iterations):
-            res = self._iterate(data, Ubar, Xbar)
+        counts: dict[str, int] = {}
+        for it in range(iterations):
+            res = self._iterate(data, Ubar, Xbar, tail=(it == 0), final=(it == iterations - 1))
+            for k, v in res.info.get("safeguard", {}).items():
+                counts[k] = counts.get(k, 0) + v
             if not res.ok:
-                return res
+                break
             Ubar, Xbar = res.U, res.X
         assert res is not None
-        res.iterations = iterations
+        res.iterations = it + 1
+        res.info["safeguard"] = counts
         return res
+
+    # ---- pieces --------------------------------------------------------------------------------------
+    def _weights(self, ne: int) -> tuple[np.ndarray, np.ndarray]:
+        """(Wq (3, N), Ws (1, N)): square roots of the stage weights at k = 1..N (cut at ne)."""
+        N = self.cfg.np_steps
+        W = np.zeros((3, N))
+        W[:, :ne] = self.q[:, None]
+        W[:, ne - 1] += self.s
+        Ws = np.zeros((1, N))
+        Ws[0, :ne] = self.w_slip
+        return np.sqrt(W), np.sqrt(Ws)
+
+    def _du_matrix(self, nbe: int) -> np.ndarray:
+        """D'D of the block differences U_b - U_{b-1}, b = 0..nbe/4-1 (U_{-1} fixed), (nbe, nbe)."""
+        D = self._du_cache.get(nbe)
+        if D is None:
+            nblk = nbe // N_U
+            Dm = np.eye(nblk) - np.eye(nblk, k=-1)
+            D = np.kron(Dm.T @ Dm, np.eye(N_U))
+            self._du_cache[nbe] = D
+        return D
+
+    def _counts(self, ne: int) -> np.ndarray:
+        """(active blocks,) number of stages k < ne that use each input block."""
+        c = self._counts_cache.get(ne)
+        if c is None:
+            nblk = int(self.idx[ne - 1]) + 1
+            c = np.bincount(self.idx[:ne], minlength=self.cfg.nc_steps)[:nblk].astype(float)
+            self._counts_cache[ne] = c
+        return c
+
+    def _input_cost(self, U: np.ndarray, ne: int, u_prev: np.ndarray | None) -> float:
+        """R and input-rate cost of the blocked inputs U (Nc, 4) over the cut horizon."""
+        counts = self._counts(ne)
+        Ua = U[: len(counts)]
+        c = self.r * float(counts @ np.einsum("ij,ij->i", Ua, Ua))
+        if self.w_du > 0.0:
+            d = Ua[1:] - Ua[:-1]
+            c += self.w_du * float(np.vdot(d, d))
+            if u_prev is not None:
+                d0 = Ua[0] - u_prev
+                c += self.w_du * float(d0 @ d0)
+        return c
+
+    def _merit(self, Xlin, dX, alpha, U, data: StageData, Wq, Ws, Mu) -> tuple[float, float]:
+        """(cost J, penalty sum_k mu_k' |G_k|) at the trial point (Xlin + alpha dX, U (Nc, 4)) over the
+        cut horizon."""
+        (m,) = self.fns.merit.call(
+            Xlin.T,
+            dX.T,
+            alpha,
+            U[self.idx].T,
+            data.p.T,
+            data.x_ref[1:].T,
+            Wq,
+            Ws,
+            self.cfg.slip_deadband_mps,
+            Mu,
+        )
+        return float(m[0, 0]) + self._input_cost(U, data.n_eff, data.u_prev), float(m[1, 0])
 
     def _qp(self, H: np.ndarray, grad: np.ndarray, lb: np.ndarray, ub: np.ndarray):
         """min 1/2 dU' H dU + grad' dU, lb <= dU <= ub, over the first len(grad) inputs: (dU or None, status).
@@ -220,66 +570,127 @@ class RtiSolver:
             return None, str(st.get("return_status", "qp not solved"))
         return np.asarray(sol["x"]).ravel()[:n], f"{self.cfg.qp_solver}"
 
-    def _iterate(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray) -> SolveResult:
-        """One Gauss-Newton SQP step, condensed over the first n_eff stages only.
+    def _check_plan(self, X: np.ndarray, data: StageData) -> str:
+        """'' if the plan X (N+1, 10) is sane over the cut horizon, else the divergence reason."""
+        cfg, ne = self.cfg, data.n_eff
+        Xe = X[: ne + 1]
+        if not np.all(np.isfinite(Xe)):
+            return "diverged_nonfinite"
+        d = np.hypot(Xe[:, 0] - data.x_ref[: ne + 1, 0], Xe[:, 1] - data.x_ref[: ne + 1, 1])
+        speed = np.hypot(Xe[:, 3], Xe[:, 4])
+        rim = np.max(np.abs(Xe[:, 6:])) * self.model.params.wheel_radius_m
+        if np.max(d) > d[0] + cfg.diverge_pos_m or max(np.max(speed), rim) > cfg.diverge_speed_mps:
+            return "diverged_far"
+        sig = np.einsum("kij,kj->ki", slip_velocity_rows(data.p[:ne], self.model.params), Xe[1:])
+        if np.max(np.abs(sig)) > cfg.diverge_slip_mps:
+            return "diverged_slip"
+        return ""
 
-        Blocks whose inputs act only beyond the cut horizon are not QP variables (they keep Ubar), and
-        their stages are propagated without sensitivities: the cut (eq 13) shrinks the condensing work.
+    def _iterate(
+        self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, tail: bool, final: bool
+    ) -> SolveResult:
+        """One Gauss-Newton SQP step with the safeguard, condensed over the first n_eff stages only.
+
+        Blocks whose inputs act only beyond the cut horizon are not QP variables (they keep Ubar).
         """
         cfg, idx = self.cfg, self.idx
         N, ne = cfg.np_steps, data.n_eff
         nbe = int(idx[ne - 1] + 1) * N_U  # active input variables
+        nb = self.nb
+        info: dict = {"safeguard": {}}
+        sg = info["safeguard"]
         Xlin = Xbar.copy()
         Xlin[0] = data.x0
-        F, Ad, Bd = self.model.linearise(Xlin[:N], Ubar[idx], data.p)
-        c = F - Xlin[1:]
-        # condensing: delta x_k = G_k dU + g_k (k <= ne), delta x_k = g_k beyond
-        G = np.zeros((ne + 1, N_X, nbe))
-        g = np.zeros((N + 1, N_X))
-        for k in range(N):
-            g[k + 1] = Ad[k] @ g[k] + c[k]
-            if k < ne:
-                b = idx[k] * N_U
-                cols = b + N_U
-                np.matmul(Ad[k], G[k, :, :cols], out=G[k + 1, :, :cols])
-                G[k + 1, :, b:cols] += Bd[k]
-        if not (np.all(np.isfinite(G)) and np.all(np.isfinite(g))):
-            return SolveResult(Ubar, Xbar, False, "non-finite linearisation")
-        # cost over k = 1..ne: e_k = r_k + J_k dU
-        Jf = G[1:, OUT_IDX, :].reshape(ne * 3, nbe)
-        r = (Xlin[1 : ne + 1] + g[1 : ne + 1])[:, OUT_IDX] - data.x_ref[1 : ne + 1]
-        W = np.tile(self.q, (ne, 1))
-        W[-1] += self.s
-        Wf = W.reshape(-1)
-        H = Jf.T @ (Jf * Wf[:, None])
-        grad = Jf.T @ (Wf * r.reshape(-1))
-        if self.w_slip > 0.0:  # soft chi: slip velocities C_k x_k over k = 1..ne
-            Cs = slip_velocity_rows(data.p[:ne], self.model.params)
-            Js = np.einsum("kij,kjn->kin", Cs, G[1:]).reshape(ne * N_U, nbe)
-            rs = np.einsum("kij,kj->ki", Cs, Xlin[1 : ne + 1] + g[1 : ne + 1]).reshape(-1)
-            # dead band: only the slip beyond +-slip_deadband_mps costs (Gauss-Newton on the active rows)
-            db = self.cfg.slip_deadband_mps
-            outside = np.abs(rs) > db
-            rs = np.where(outside, rs - np.sign(rs) * db, 0.0)
-            Js = Js * outside[:, None]
-            H += self.w_slip * (Js.T @ Js)
-            grad += self.w_slip * (Js.T @ rs)
-        counts = np.bincount(idx[:ne], minlength=cfg.nc_steps)[: nbe // N_U].astype(float)
-        diag = np.repeat(counts * self.r, N_U)
+        Wq, Ws = self._weights(ne)
+        t0 = time.perf_counter()
+        Jo, Ro, Go, Xu, Mu, M0 = self.fns.lin.call(
+            Xlin.T, Ubar[idx].T, data.p.T, data.x_ref[1:].T, Wq, Ws, cfg.slip_deadband_mps, float(tail)
+        )
+        t1 = time.perf_counter()
+        Xlin = Xu.T.copy()
+        Jf = Jo.T.reshape(N * N_ROWS, nb)[: ne * N_ROWS, :nbe]
+        r = Ro[:N_ROWS, :ne].T.reshape(-1)
+        Xz = np.vstack([Xlin[:1], Ro[N_ROWS : N_ROWS + N_X, :].T])  # X + g (dU = 0)
+        # rows that cost: the outputs, and the slip rows outside the dead band (the others are zero)
+        rows = self._out_rows[: ne * N_ROWS] | (r != 0.0)
+        Ja, ra = Jf[rows], r[rows]
+        H = Ja.T @ Ja
+        grad = Ja.T @ ra
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(grad)) and np.all(np.isfinite(Xz))):
+            sg["diverged_nonfinite"] = 1
+            return SolveResult(Ubar, Xbar, False, "non-finite linearisation", info=info)
+        diag = np.repeat(self._counts(ne) * self.r, N_U)
         H[np.diag_indices(nbe)] += diag
         ub = Ubar.reshape(-1)
         grad += diag * ub[:nbe]
-        H = 0.5 * (H + H.T)
+        if self.w_du > 0.0:
+            Dd = self._du_matrix(nbe)
+            H += self.w_du * Dd
+            grad += self.w_du * (Dd @ ub[:nbe])
+            if data.u_prev is not None:
+                grad[:N_U] -= self.w_du * np.asarray(data.u_prev, float)
+            else:  # no previous command: no rate cost on the first block
+                H[:N_U, :N_U] -= self.w_du * np.eye(N_U)
+                grad[:N_U] -= self.w_du * ub[:N_U]
         lb, ubd = cfg.u_min_nm - ub, cfg.u_max_nm - ub
+        t2 = time.perf_counter()
         dUe, status = self._qp(H, grad, lb, ubd)
+        t3 = time.perf_counter()
+        info["time_ms"] = {"lin": 1e3 * (t1 - t0), "assemble": 1e3 * (t2 - t1), "qp": 1e3 * (t3 - t2)}
         if dUe is None or not np.all(np.isfinite(dUe)):
-            return SolveResult(Ubar, Xbar, False, f"qp failed: {status}")
-        dU = np.zeros(self.nb)
+            return SolveResult(Ubar, Xbar, False, f"qp failed: {status}", info=info)
+        info["qp_status"] = status
+        dU = np.zeros(nb)
         dU[:nbe] = dUe
-        U = np.clip(ub + dU, cfg.u_min_nm, cfg.u_max_nm).reshape(cfg.nc_steps, N_U)
-        X = Xlin + g
-        X[: ne + 1] += G @ dUe
-        return SolveResult(U, X, True, "ok", info={"qp_status": status})
+        Gv = Go.T[:ne, : N_X * nb].reshape(ne, nb, N_X)  # view: [k, j, i] = dx_{k+1,i} / dU_j
+        dX = np.zeros_like(Xlin)
+        dX[1:] = Xz[1:] - Xlin[1:]
+        dX[1 : ne + 1] += np.einsum("kji,j->ki", Gv[:, :nbe, :], dUe)
+        # ---- safeguard: Armijo backtracking on phi = J + sum mu |G| ----------------------------------
+        alpha = 1.0
+        if cfg.line_search:
+            J0 = float(M0[0, 0]) + self._input_cost(Ubar, ne, data.u_prev)
+            th0 = float(M0[1, 0])
+            phi0 = J0 + th0
+            # the model's prediction at alpha = 1: cost of the QP model, gaps closed
+            rm = ra + Ja @ dUe
+            m1 = float(rm @ rm) + self._input_cost(Ubar + dU.reshape(Ubar.shape), ne, data.u_prev)
+            pred = phi0 - m1
+            info.update(pred=pred, model1=m1)
+            accepted = False
+            for _ in range(cfg.max_backtracks + 1):
+                Ua = np.clip(Ubar + alpha * dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
+                Ja, tha = self._merit(Xlin, dX, alpha, Ua, data, Wq, Ws, Mu)
+                phia = Ja + tha
+                armijo = phia <= phi0 - cfg.armijo_eta * alpha * max(pred, 0.0)
+                if np.isfinite(phia) and (armijo or tha <= cfg.merit_gap_tol):
+                    accepted = True
+                    break
+                sg["backtrack"] = sg.get("backtrack", 0) + 1
+                alpha *= 0.5
+            info.update(alpha=alpha, merit0=phi0, merit=phia, gap0=th0, gap=tha)
+            if not accepted:
+                sg["step_rejected"] = 1
+                return SolveResult(Ubar, Xbar, False, "diverging plan: step_rejected", info=info)
+        else:
+            info["alpha"] = 1.0
+        info["time_ms"]["safeguard"] = 1e3 * (time.perf_counter() - t3)
+        U = np.clip(ub + alpha * dU, cfg.u_min_nm, cfg.u_max_nm).reshape(cfg.nc_steps, N_U)
+        X = Xlin + alpha * dX
+        reason = self._check_plan(X, data)
+        if not reason and final and cfg.line_search:
+            cost = float(info["merit"])
+            last = self._last_cost
+            grow = last is not None and cost > cfg.cost_growth_factor * max(last, 1.0)
+            self._cost_growth_run = self._cost_growth_run + 1 if grow else 0
+            self._last_cost = cost
+            if self._cost_growth_run >= cfg.cost_growth_cycles:
+                reason = "cost_growth"
+                self._cost_growth_run = 0
+        if reason:
+            sg[reason] = 1
+            return SolveResult(Ubar, Xbar, False, f"diverging plan: {reason}", info=info)
+        return SolveResult(U, X, True, "ok", info=info)
 
 
 class IpoptSolver:
@@ -300,21 +711,27 @@ class IpoptSolver:
         wr = ca.MX.sym("wr", nc)  # per-block input weights (counts x R)
         widle = ca.MX.sym("widle", nc)  # idle-block weights
         ubar = ca.MX.sym("ubar", N_U, nc)
+        uprev = ca.MX.sym("uprev", N_U)
+        wdu0 = ca.MX.sym("wdu0")  # rate weight of the first block (0 without a previous command)
+        wdu = ca.MX.sym("wdu", nc - 1)  # rate weights between active blocks
         Ustage = Us[:, list(idx)]
-        Fmap = model.F.map(N)
-        gaps = Xs[:, 1:] - Fmap(Xs[:, :N], Ustage, P)
+        Rmap = model.residual.map(N)
+        gaps = Rmap(Xs[:, 1:], Xs[:, :N], Ustage, P)
         e = Xs[list(OUT_IDX), :] - xref
         J = (
             ca.sum2(ca.sum1(wq * e**2))
             + ca.sum2(wr.T * ca.sum1(Us**2))
             + ca.sum2(widle.T * ca.sum1((Us - ubar) ** 2))
+            + wdu0 * ca.sumsqr(Us[:, 0] - uprev)
         )
+        if nc > 1:
+            J = J + ca.sum2(wdu.T * ca.sum1((Us[:, 1:] - Us[:, :-1]) ** 2))
         if cfg.slip_weight > 0.0:  # soft chi, as in the RTI
             w_slip = cfg.slip_weight / cfg.slip_scale_mps**2
             half_l, rw = 0.5 * model.params.wheelbase_m, model.params.wheel_radius_m
             Xk = Xs[:, 1:]
             active = ca.sign(wq[0, 1:])  # stages inside the (cut) horizon
-            for i, (sx, sy) in enumerate(((1.0, 1.0), (-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0))):
+            for i, (sx, sy) in enumerate(_WHEEL_SIGNS):
                 xi, yi = sx * half_l, sy * 0.5 * P[4, :]
                 cd, sd = ca.cos(P[i, :]), ca.sin(P[i, :])
                 v_wx = cd * (Xk[3, :] - yi * Xk[5, :]) + sd * (Xk[4, :] + xi * Xk[5, :])
@@ -322,7 +739,7 @@ class IpoptSolver:
                 J = J + w_slip * ca.sum2(active * excess**2)
         g = ca.vertcat(ca.vec(Xs[:, 0] - x0), ca.vec(gaps))
         w = ca.vertcat(ca.vec(Xs), ca.vec(Us))
-        pvec = ca.vertcat(x0, ca.vec(xref), ca.vec(P), ca.vec(wq), wr, widle, ca.vec(ubar))
+        pvec = ca.vertcat(x0, ca.vec(xref), ca.vec(P), ca.vec(wq), wr, widle, ca.vec(ubar), uprev, wdu0, wdu)
         opts = {
             "ipopt.print_level": 0,
             "print_time": False,
@@ -342,6 +759,9 @@ class IpoptSolver:
         self.ubw = np.concatenate([np.full(self.nx_vars, np.inf), np.full(N_U * nc, cfg.u_max_nm)])
         self.lam_g = None
 
+    def reset(self) -> None:
+        """Nothing to forget (interface of RtiSolver)."""
+
     def solve(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, iterations: int = 1) -> SolveResult:
         """Solve to convergence from the guess; never raises on numerical trouble."""
         del iterations
@@ -353,10 +773,26 @@ class IpoptSolver:
         counts = np.bincount(self.idx[:ne], minlength=nc).astype(float)
         wr = counts * self.r
         widle = np.where(counts == 0, cfg.idle_block_weight / cfg.torque_scale_nm**2, 0.0)
+        w_du = cfg.du_weight / cfg.du_scale_nm**2
+        nblk = int(self.idx[ne - 1]) + 1
+        wdu = np.where(np.arange(1, nc) < nblk, w_du, 0.0)
+        uprev = np.zeros(N_U) if data.u_prev is None else np.asarray(data.u_prev, float)
+        wdu0 = 0.0 if data.u_prev is None else w_du
         xref = np.zeros((3, N + 1))
         xref[:, : data.x_ref.shape[0]] = data.x_ref.T
         pvec = np.concatenate(
-            [data.x0, xref.T.reshape(-1), data.p.reshape(-1), wq.T.reshape(-1), wr, widle, Ubar.reshape(-1)]
+            [
+                data.x0,
+                xref.T.reshape(-1),
+                data.p.reshape(-1),
+                wq.T.reshape(-1),
+                wr,
+                widle,
+                Ubar.reshape(-1),
+                uprev,
+                [wdu0],
+                wdu,
+            ]
         )
         X0 = Xbar.copy()
         X0[0] = data.x0

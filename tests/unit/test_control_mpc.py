@@ -106,9 +106,19 @@ def _behind_reference_problem(ctl, lag_m: float):
 
 def test_inputs_respect_the_bounds_when_the_optimum_is_outside():
     sc = straight()
-    ctl = EventMpcController(
-        ControllerConfig.preset("no2", slip_weight=0.0, traction_factor=None), PARAMS, sc
+    # the QP alone: 10 N m without a traction bound spins the wheels, which the safeguard rightly rejects
+    # (docs/controller.md "Safeguard"), and the input-rate penalty would keep the torque off the bound
+    cfg = ControllerConfig.preset(
+        "no2",
+        slip_weight=0.0,
+        traction_factor=None,
+        line_search=False,
+        du_weight=0.0,
+        diverge_slip_mps=1e3,
+        diverge_speed_mps=1e3,
+        diverge_pos_m=1e3,
     )
+    ctl = EventMpcController(cfg, PARAMS, sc)
     t, x, data = _behind_reference_problem(ctl, 3.0)
     Ubar, Xbar = ctl._initial_guess(x, data.p)
     res = ctl.solver.solve(data, Ubar, Xbar, iterations=1)
@@ -137,8 +147,10 @@ def test_rti_and_ipopt_solve_the_same_problem():
     r1 = rti.solver.solve(data, Ubar, Xbar, iterations=8)
     r2 = ipo.solver.solve(data, Ubar, Xbar)
     assert r1.ok and r2.ok
-    np.testing.assert_allclose(r1.U, r2.U, atol=0.02)  # N m; RTI uses implicit-Euler sensitivities
-    np.testing.assert_allclose(r1.X[:, :3], r2.X[:, :3], atol=2e-3)
+    # exact sensitivities: the converged RTI is IPOPT's solution (before, with the dropped dA/dx terms,
+    # they differed by 0.02 N m)
+    np.testing.assert_allclose(r1.U, r2.U, atol=1e-6)  # N m
+    np.testing.assert_allclose(r1.X, r2.X, atol=1e-6)
 
 
 def test_fallback_on_nan_state_and_on_time_out():

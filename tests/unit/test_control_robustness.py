@@ -131,17 +131,19 @@ def test_start_off_the_reference_converges_without_wheel_spin(lateral_m):
 
 
 def test_a_measured_slip_inside_the_dead_band_costs_nothing():
-    # the measured slip velocity (INS velocity vs encoder speed) carries sensor noise: inside the band
-    # the first command is the one without any slip penalty; outside it the penalty acts
+    # the measured slip velocity (INS velocity vs encoder speed) carries sensor noise (0.02-0.03 m/s):
+    # inside the band (0.06 m/s) the first command is the one without any slip penalty; a plan at the
+    # traction limit (0.5 m behind the reference), where the slip leaves the band, is changed by it
     sc = straight()
     x = sc.initial_state.copy()
-    x[3] += 0.01  # 0.01 m/s apparent slip on every wheel (band 0.02 m/s)
+    x[3] += 0.04  # 0.04 m/s apparent slip on every wheel (2 sigma of the INS velocity noise)
     first = {}
     for sw in (0.0, 30.0):
         ctl = EventMpcController(ControllerConfig.preset("no2", slip_weight=sw), PARAMS, sc)
         first[sw] = ctl.step(0.0, x).motor_torque_nm
     assert np.allclose(first[0.0], first[30.0], atol=1e-6)
-    x[3] += 0.2  # far outside the band: the penalty changes the command
+    x = sc.initial_state.copy()
+    x[0] -= 0.5
     cmds = [
         EventMpcController(ControllerConfig.preset("no2", slip_weight=sw), PARAMS, sc).step(0.0, x)
         for sw in (0.0, 30.0)
