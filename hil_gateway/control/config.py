@@ -38,7 +38,8 @@ class ControllerConfig:
             velocities (soft state set chi of eq 14, docs/controller.md).
         slip_deadband_mps: only the slip velocity beyond +-this (m/s) is penalised (a soft bound, not a
             slip regulator): a quadratic penalty on the whole measured slip velocity, a difference of
-            two sensors (INS velocity, encoder wheel speed), made the CAN loop a limit cycle.
+            two sensors (INS velocity, encoder wheel speed), made the CAN loop a limit cycle. 0.06 m/s:
+            3 sigma of the INS velocity noise (0.02 m/s RMS, 2 sigma at 0.03), docs/controller.md.
         traction_factor: the motor torque is further bounded to this fraction of the torque that
             reaches the tire's peak friction with a quarter of the weight per wheel (controller.
             traction_torque_limit_nm); None: the eq 15 bounds only. With U = [-10, 10] N m the wheels
@@ -48,6 +49,37 @@ class ControllerConfig:
             bit-identical stale_repeats times in a row while the robot moves faster than stale_speed_mps
             (body or wheel rim speed, m/s) is a frozen estimate and treated as a bad state. 0 (default):
             off; the service's supervisor watches each feedback stream's age instead.
+        du_weight, du_scale_nm: input-rate penalty w_du = du_weight / du_scale^2 on the change of the
+            torque from one control step to the next (and from the torque applied last cycle): keeps
+            sensor noise from becoming torque noise (1 cm of position noise moved the first torque by
+            0.22 N m without it, 0.009 N m with it; docs/controller.md "Weights from the sensor noise").
+        guess_substeps: linearly-implicit Euler sub-steps of the guess integrator (cold-start rollout,
+            new last node of the shifted trajectory); one 20 ms step is chaotic in turns of R <= 4 m.
+        first_stage_newton: Newton iterations on the first stage from the measured state.
+        line_search: backtracking on the merit function (``RtiSolver``); off: always the full step.
+        merit_gap_weight: floor of the merit's penalty weight per state, per state scale (mpc.
+            state_scales) of gap; merit_multiplier_factor: the weight is at least this times the gap
+            multiplier estimate (exact penalty: > 1).
+        merit_gap_tol: a step whose gap penalty is below this (cost units: 1 = 1 cm of error at one
+            stage) is accepted without the Armijo test.
+        armijo_eta, max_backtracks: sufficient decrease factor; step halvings before a step is rejected.
+        diverge_pos_m, diverge_speed_mps, diverge_slip_mps: a plan is diverging if a predicted pose is
+            this much further from the reference than the measured one, a speed (body or rim) beyond,
+            or a slip velocity beyond.
+        cost_growth_factor, cost_growth_cycles: ... or if its cost grows by this factor in this many
+            cycles in a row.
+        reinit_on_divergence: on a diverging plan, re-initialise once from a safe guess (the last
+            applied torque held, rolled out from the measured state) before the fallback.
+        integral_gain_along_1ps: integral action along the path, 1/s: the target moves by -k_i int e_along.
+        integral_gain_lateral_1ps: the same across the path (default 0: the lateral error is corrected
+            through the heading target, below).
+        heading_gain_radpm, integral_gain_heading_radpms: heading target offset -(k_p e_lat_filtered +
+            k_i int e_lat), rad per m and per m s: cross-track correction with integral action, so that a
+            steering bias or a side slope leaves no steady lateral error (docs/controller.md).
+        lateral_filter_s: time constant of the low-pass on the lateral error for k_p, s.
+        integral_min_speed_mps: the integrators hold while the reference is slower than this.
+        integral_limit_m, integral_limit_rad: clamps of the target shift and the heading offset.
+        integral_freeze_m: the integrators hold while the error is beyond this (start-up, stops).
     """
 
     name: str = "no1"

@@ -112,7 +112,17 @@ class EventMpcController:
         self._fallback_run = 0  # consecutive fallback cycles
         self._repeats = 0  # consecutive cycles with a bit-identical state
         self._stop_request_m: float | None = None  # nearest stop already applied to the time law, m
-        self._integral_m = np.zeros(2)  # integrated path-frame error [along, lateral], m s
+        self._integral_m = (0.0, 0.0)  # integrated path-frame error [along, lateral], m s
+        k = (
+            config.integral_gain_along_1ps,
+            config.integral_gain_lateral_1ps,
+            config.integral_gain_heading_radpms,
+        )
+        self._integral_on = max(*k, config.heading_gain_radpm) > 0.0
+        lim_lat = config.integral_limit_m / k[1] if k[1] > 0.0 else math.inf
+        if k[2] > 0.0:
+            lim_lat = min(lim_lat, config.integral_limit_rad / k[2])
+        self._integral_lim = (config.integral_limit_m / k[0] if k[0] > 0.0 else math.inf, lim_lat)
         self._lat_filt = 0.0  # low-passed lateral error, m
         self._t = 0.0
 
@@ -210,42 +220,42 @@ class EventMpcController:
         return u0, X
 
     def _integral_reference(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
-        """The MPC's target: x_ref shifted by the integral action (offset-free tracking).
+        """The MPC's target: x_ref corrected by the integral action (offset-free tracking).
 
         The path-frame error of the measured pose, e = [along, lateral] (m), is integrated while it is
-        below ``integral_freeze_m`` and the previous cycle was not a fallback; the target poses over the
-        whole horizon are shifted by -k_i int e (k_i = ``integral_gain_along_1ps`` /
-        ``integral_gain_lateral_1ps``, clamped to ``integral_limit_m``) in each pose's own path frame. A
-        constant disturbance (steering bias, slope, friction change) then leaves no steady position error:
-        the integral grows until the MPC's proportional action holds it (docs/controller.md).
+        below ``integral_freeze_m``, the reference moves and the previous cycle was not a fallback. The
+        target poses over the whole horizon move by -k_along int e_along along the path (slope, friction
+        change, drive lag), and the target heading by -(k_p e_lat,filtered + k_i int e_lat) (steering bias,
+        side slope): a cross-track correction with integral action, since with the steering set by the
+        reference the lateral position is corrected only through the heading. A constant disturbance
+        then leaves no steady position error (docs/controller.md "Offset-free tracking").
         """
         cfg = self.cfg
-        k = np.array([cfg.integral_gain_along_1ps, cfg.integral_gain_lateral_1ps])
-        if not (np.any(k > 0.0) or cfg.integral_gain_heading_radpms > 0.0 or cfg.heading_gain_radpm > 0.0):
+        if not self._integral_on:
             return x_ref
         c, s = math.cos(x_ref[0, 2]), math.sin(x_ref[0, 2])
-        ex, ey = x[0] - x_ref[0, 0], x[1] - x_ref[0, 1]
-        e = np.array([c * ex + s * ey, -s * ex + c * ey])
+        ex, ey = float(x[0] - x_ref[0, 0]), float(x[1] - x_ref[0, 1])
+        e_al, e_lat = c * ex + s * ey, -s * ex + c * ey
+        lim_al, lim_lat = self._integral_lim
         moving = float(self.law.v_at(self._t)) > cfg.integral_min_speed_mps
-        if np.max(np.abs(e)) < cfg.integral_freeze_m and self._fallback_run == 0 and moving:
-            self._integral_m = self._integral_m + cfg.dt_s * e
-            lim = np.divide(cfg.integral_limit_m, k, out=np.full(2, np.inf), where=k > 0.0)
-            if cfg.integral_gain_heading_radpms > 0.0:
-                lim[1] = min(lim[1], cfg.integral_limit_rad / cfg.integral_gain_heading_radpms)
-            self._integral_m = np.clip(self._integral_m, -lim, lim)
-        shift = -k * self._integral_m
-        out = x_ref.copy()
-        cs, sn = np.cos(x_ref[:, 2]), np.sin(x_ref[:, 2])
-        out[:, 0] += cs * shift[0] - sn * shift[1]
-        out[:, 1] += sn * shift[0] + cs * shift[1]
+        if max(abs(e_al), abs(e_lat)) < cfg.integral_freeze_m and self._fallback_run == 0 and moving:
+            i_al = min(max(self._integral_m[0] + cfg.dt_s * e_al, -lim_al), lim_al)
+            i_lat = min(max(self._integral_m[1] + cfg.dt_s * e_lat, -lim_lat), lim_lat)
+            self._integral_m = (i_al, i_lat)
         a = min(1.0, cfg.dt_s / max(cfg.lateral_filter_s, 1e-9))
-        self._lat_filt += a * (
-            float(np.clip(e[1], -cfg.integral_freeze_m, cfg.integral_freeze_m)) - self._lat_filt
-        )
+        e_lat_c = min(max(e_lat, -cfg.integral_freeze_m), cfg.integral_freeze_m)
+        self._lat_filt += a * (e_lat_c - self._lat_filt)
+        sh_al = -cfg.integral_gain_along_1ps * self._integral_m[0]
+        sh_lat = -cfg.integral_gain_lateral_1ps * self._integral_m[1]
         dpsi = (
             cfg.heading_gain_radpm * self._lat_filt + cfg.integral_gain_heading_radpms * self._integral_m[1]
         )
-        out[:, 2] -= np.clip(dpsi, -cfg.integral_limit_rad, cfg.integral_limit_rad)
+        out = x_ref.copy()
+        if sh_al != 0.0 or sh_lat != 0.0:
+            cs, sn = np.cos(x_ref[:, 2]), np.sin(x_ref[:, 2])
+            out[:, 0] += cs * sh_al - sn * sh_lat
+            out[:, 1] += sn * sh_al + cs * sh_lat
+        out[:, 2] -= min(max(dpsi, -cfg.integral_limit_rad), cfg.integral_limit_rad)
         return out
 
     def _count(self, counts: dict) -> None:

@@ -37,6 +37,7 @@ solved to convergence.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -166,6 +167,57 @@ def _ad_sparsity() -> list[tuple[int, int]]:
     return nz
 
 
+CHUNK = 5
+"""Stages per chunk of the compiled forward accumulation (``RtiFunctions``)."""
+
+
+def _accumulation_step(
+    w: int, kind: str, st: ca.SX, Ad: ca.SX, pk: ca.SX, params: RobotParams
+) -> ca.Function:
+    """One stage of the forward condensing over w input columns (SX, straight-line code).
+
+    acc = [vec(G_k) (10 x w); g_k] -> [vec(G_{k+1}); g_{k+1}] with G_{k+1} = Ad G_k + Bd E_k and
+    g_{k+1} = Ad g_k + c_k, and [r (7); xz (10); q (10)]: the weighted residuals at dU = 0, the state
+    X_{k+1} + g_{k+1} and q = dJ/dx / 2 (for the merit's multipliers). The Gauss-Newton rows are formed
+    from G in numpy (RtiSolver): the slip rows are zero inside the dead band, which is the usual case.
+    ``kind``: "enter" (the stage's block is given by the one-hot eb), "hold" (the last block: the held
+    input after Nc, no eb needed) or "gap" (beyond the cut horizon: only g and xz, G kept, r = q = 0).
+    """
+    nblk = w // N_U
+    Gm = ca.SX.sym("G", N_X, w)
+    gv = ca.SX.sym("g", N_X)
+    xl = ca.SX.sym("xl", N_X)  # linearisation point X_{k+1}
+    eb = ca.SX.sym("eb", 1, nblk)  # one-hot block of the stage
+    xr = ca.SX.sym("xr", 3)
+    wq = ca.SX.sym("wq", 3)
+    ws = ca.SX.sym("ws")
+    db = ca.SX.sym("db")
+    Bd = st[:, 1 + N_X :]
+    c = st[:, 0] - xl
+    gn = ca.mtimes(Ad, gv) + c
+    xz = xl + gn
+    if kind == "gap":
+        Gn, rk, qk = Gm, ca.SX.zeros(N_ROWS), ca.SX.zeros(N_X)
+    else:
+        if kind == "enter":
+            Gn = ca.mtimes(Ad, Gm) + ca.kron(eb, Bd)
+        else:
+            Gn = ca.mtimes(Ad, Gm)
+            Gn[:, w - N_U :] += Bd
+        C = _slip_rows_sx(pk, params)
+        s = ca.mtimes(C, xz)
+        act = ca.fabs(s) > db
+        rs = ca.if_else(act, s - ca.sign(s) * db, 0.0)
+        wsa = ws * act
+        rk = ca.vertcat(wq * (xz[:3] - xr), wsa * rs)
+        qk = ca.vertcat(wq**2 * (xz[:3] - xr), ca.SX.zeros(N_X - 3)) + ca.mtimes(C.T, wsa**2 * rs)
+    return ca.Function(
+        f"hil_rti_step_{w}_{kind}",
+        [ca.vertcat(ca.vec(Gm), gv), ca.vertcat(ca.vec(st), xl, eb.T, pk, xr, wq, ws, db)],
+        [ca.vertcat(ca.vec(Gn), gn), ca.vertcat(rk, xz, qk)],
+    )
+
+
 class PredictionModel:
     """Implicit-Euler prediction model and its C-generated functions, built once per (params, surface, cfg).
 
@@ -256,68 +308,51 @@ class PredictionModel:
 class RtiFunctions:
     """The C-generated per-cycle function of the RTI: linearisation, condensing, Gauss-Newton rows.
 
-    ``lin(X, Us, P, Xr, Wq, Ws, db, tail)`` with X (10, N+1) the linearisation points (X[:, 0] = x0),
-    Us (4, N) stage inputs, P (6, N), Xr (3, N) the reference at k = 1..N, Wq (3, N) square roots of the
-    output weights (0 beyond the cut, Q + S at N_eff), Ws (1, N) square roots of the slip weight, db the
-    slip dead band (m/s) and tail (0/1: replace X[:, N] by the guess step from X[:, N-1]) returns
+    ``lin(X, Us, P, Xr, Wq, Ws, db, tail, n_eff)`` with X (10, N+1) the linearisation points (X[:, 0]
+    = x0), Us (4, N) stage inputs, P (6, N), Xr (3, N) the target at k = 1..N, Wq (3, N) square roots
+    of the output weights (0 beyond the cut, Q + S at N_eff), Ws (1, N) square roots of the slip weight,
+    db the slip dead band (m/s), tail (0/1: replace X[:, N] by the guess step from X[:, N-1]) and n_eff
+    the cut horizon returns
 
-    - ``J`` (7 nb, N): column k is vec(J_{k+1}') with J_{k+1} (7, nb) the weighted Gauss-Newton rows of
-      stage k+1 (outputs, slip velocities outside the dead band) w.r.t. the blocked inputs,
-    - ``R`` (17, N): column k = [r_{k+1} (7) weighted residuals at dU = 0; xz_{k+1} (10)],
-    - ``G`` (10 nb + 10, N): column k = [vec(dx_{k+1}/dU); g_{k+1}],
-    - ``X`` (10, N+1): the linearisation points actually used (tail replaced if asked).
+    - ``R`` (27, N): column k = [r_{k+1} (7): weighted residuals (outputs, slip beyond the dead band)
+      at dU = 0; xz_{k+1} (10) = X_{k+1} + g_{k+1}; q_{k+1} (10) = dJ/dx / 2],
+    - ``G`` (10 nb + 10, N): column k = [vec(dx_{k+1}/dU) (10 x nb, column-major); g_{k+1}],
+    - ``X`` (10, N+1): the linearisation points used (tail replaced if asked, x_1 from Newton on the
+      first stage if that lowers its residual),
+    - ``Mu`` (10, N): the merit's penalty weights (1.5 x the gap multiplier estimates from a backward
+      adjoint pass, floored per state),
+    - ``M0`` (2, 1): cost and gap penalty at X.
 
-    Condensing (forward, one accumulation over the stages in C)::
+    Condensing (forward, one accumulation over the stages in C, in chunks of CHUNK stages as wide as
+    the input blocks acting in them; chunks beyond the cut only propagate g)::
 
         dx_{k+1} = Ad_k dx_k + Bd_k E_k dU + c_k,   c_k = (z_k - M_k^-1 G_k) - z_k,   dx_0 = 0
 
-    so that x_{k+1} = X_{k+1} + g_{k+1} + G_{k+1} dU (g: the Newton step on the gaps). The Hessian
-    J'J and gradient J'r are formed by one BLAS call each in numpy (``RtiSolver``).
+    so that x_{k+1} = X_{k+1} + g_{k+1} + G_{k+1} dU (g: the Newton step on the gaps). The numpy side
+    (``RtiSolver``) forms the Gauss-Newton rows from G (outputs always, slip rows only where the slip
+    leaves the dead band) and J'J, J'r with one BLAS call each.
 
-    ``merit(X, Us, P, Xr, Wq, Ws, db)`` returns (2, N): row 0 the scaled l1 norm of G_k (shooting
-    gaps of the implicit-Euler equations), row 1 the stage cost (outputs and slip, dead band).
+    ``merit(X0, dX, alpha, Us, P, Xr, Wq, Ws, db, Mu)`` returns (5, 1) at X0 + alpha dX: the cost, the
+    gap penalty sum mu'|G_k|, and for the plan checks the largest distance to the target, speed (body
+    or rim) and |slip velocity| over the cut horizon.
     """
 
     def __init__(self, model: PredictionModel, cfg: ControllerConfig):
         N, Nc, nb = cfg.np_steps, cfg.nc_steps, cfg.nc_steps * N_U
         params = model.params
         idx = block_index(cfg)
-        # ---- one stage of the forward accumulation (SX, straight-line code) ---------------------------
-        Gm = ca.SX.sym("G", N_X, nb)
-        gv = ca.SX.sym("g", N_X)
-        st = ca.SX.sym("st", N_X, 1 + N_X + N_U)  # [Fhat | Ad | Bd] of the stage
-        xl = ca.SX.sym("xl", N_X)  # linearisation point X_{k+1}
-        eb = ca.SX.sym("eb", 1, Nc)  # one-hot block of the stage
         pk = ca.SX.sym("pk", N_P)
-        xr = ca.SX.sym("xr", 3)
-        wq = ca.SX.sym("wq", 3)
-        ws = ca.SX.sym("ws")
-        db = ca.SX.sym("db")
+        st = ca.SX.sym("st", N_X, 1 + N_X + N_U)  # [Fhat | Ad | Bd] of the stage
         Ad = ca.SX(N_X, N_X)
         for i, j in _ad_sparsity():
             Ad[i, j] = st[i, 1 + j]
-        Bd = st[:, 1 + N_X :]
-        c = st[:, 0] - xl
-        Gn = ca.mtimes(Ad, Gm) + ca.kron(eb, Bd)
-        gn = ca.mtimes(Ad, gv) + c
-        xz = xl + gn
-        C = _slip_rows_sx(pk, params)
-        s = ca.mtimes(C, xz)
-        act = ca.fabs(s) > db
-        rs = ca.if_else(act, s - ca.sign(s) * db, 0.0)
-        wsa = ws * act
-        Jk = ca.vertcat(wq * Gn[:3, :], wsa * ca.mtimes(C, Gn))  # (7, nb)
-        rk = ca.vertcat(wq * (xz[:3] - xr), wsa * rs)
-        qk = ca.vertcat(wq**2 * (xz[:3] - xr), ca.SX.zeros(N_X - 3)) + ca.mtimes(
-            C.T, wsa**2 * rs
-        )  # dJ/dx / 2
-        acc = ca.vertcat(ca.vec(Gn), gn)
-        step = ca.Function(
-            "hil_rti_acc_step",
-            [ca.vertcat(ca.vec(Gm), gv), ca.vertcat(ca.vec(st), xl, eb.T, pk, xr, wq, ws, db)],
-            [acc, ca.vec(Jk.T), ca.vertcat(rk, xz, qk)],
-        )
-        accum = step.mapaccum("hil_rti_acc", N)
+        steps: dict[tuple[int, str], ca.Function] = {}
+
+        def step_fn(w: int, kind: str) -> ca.Function:
+            if (w, kind) not in steps:
+                steps[w, kind] = _accumulation_step(w, kind, st, Ad, pk, params)
+            return steps[w, kind]
+
         # backward (adjoint) pass for the merit's penalty weights: lambda_k = q_k + Ad_k' lambda_{k+1};
         # nu_k = Ad_k' lambda_{k+1} is the multiplier of the gap G_k (dG_k/dx_{k+1} = M_k = Ad_k^-1)
         lam = ca.SX.sym("lam", N_X)
@@ -352,8 +387,39 @@ class RtiFunctions:
         Sv = ca.reshape(S, N_X * (1 + N_X + N_U), N)  # column k = vec of stage k's block
         E = np.zeros((Nc, N))
         E[idx, np.arange(N)] = 1.0
-        D = ca.vertcat(Sv, Xu[:, 1:], ca.DM(E), P, Xr, Wq, Ws, ca.repmat(dbm, 1, N))
-        Gacc, Jout, Rout = accum(ca.DM.zeros(N_X * nb + N_X, 1), D)
+        # forward accumulation in chunks of CHUNK stages: a chunk is as wide as the input blocks acting
+        # in it (the first Nc stages need fewer columns), and a chunk wholly beyond the cut horizon only
+        # propagates the gaps (eq 13: the cut saves condensing work)
+        nem = ca.MX.sym("n_eff")
+        acc = ca.MX.zeros(N_X * N_U + N_X, 1)  # [vec(G) (10 x w); g]
+        w_prev = N_U
+        Gparts, Rparts = [], []
+        for s0 in range(0, N, CHUNK):
+            s1 = min(s0 + CHUNK, N)
+            w = N_U * (int(idx[s1 - 1]) + 1)
+            if w > w_prev:  # widen G with the zero columns of the blocks entering this chunk
+                acc = ca.vertcat(acc[: N_X * w_prev], ca.MX.zeros(N_X * (w - w_prev), 1), acc[N_X * w_prev :])
+            Dj = ca.vertcat(
+                Sv[:, s0:s1],
+                Xu[:, s0 + 1 : s1 + 1],
+                ca.DM(E[: w // N_U, s0:s1]),
+                P[:, s0:s1],
+                Xr[:, s0:s1],
+                Wq[:, s0:s1],
+                Ws[:, s0:s1],
+                ca.repmat(dbm, 1, s1 - s0),
+            )
+            kind = "hold" if s0 >= Nc - 1 else "enter"
+            fa = step_fn(w, kind).mapaccum(f"hil_rti_acc_{w}_{kind}_{s1 - s0}", s1 - s0)
+            fb = step_fn(w, "gap").mapaccum(f"hil_rti_gap_{w}_{s1 - s0}", s1 - s0)
+            chunk = ca.Function.if_else(f"hil_rti_chunk_{s0}", fa, fb)
+            Ga, Ra = chunk(s0 < nem, acc, Dj)
+            acc = Ga[:, -1]
+            w_prev = w
+            pad = N_X * (nb - w)
+            Gparts.append(ca.vertcat(Ga[: N_X * w, :], ca.MX.zeros(pad, s1 - s0), Ga[N_X * w :, :]))
+            Rparts.append(Ra)
+        Gacc, Rout = ca.horzcat(*Gparts), ca.horzcat(*Rparts)
         Q = Rout[N_ROWS + N_X :, :]  # q_1..q_N
         rev = list(range(N - 1, -1, -1))
         Qb = ca.horzcat(ca.MX.zeros(N_X, 1), Q[:, : N - 1])  # q_i for stage i = 0..N-1 (q_0 = 0)
@@ -363,12 +429,20 @@ class RtiFunctions:
         x = ca.SX.sym("x", N_X)
         z = ca.SX.sym("z", N_X)
         u = ca.SX.sym("u", N_U)
+        xr = ca.SX.sym("xr", 3)
+        wq = ca.SX.sym("wq", 3)
+        ws = ca.SX.sym("ws")
+        db = ca.SX.sym("db")
         Gk = model.residual(z, x, u, pk)
         gap = ca.fabs(Gk)
         sz = ca.mtimes(_slip_rows_sx(pk, params), z)
         ex = ca.fmax(ca.fabs(sz) - db, 0.0)
         cost = ca.sumsqr(wq * (z[:3] - xr)) + ws**2 * ca.sumsqr(ex)
-        mstage = ca.Function("hil_merit_stage", [x, z, u, pk, xr, wq, ws, db], [ca.vertcat(gap, cost)])
+        # plan checks: distance to the reference, body and rim speed, slip velocity
+        dist = ca.sqrt(ca.sumsqr(z[:2] - xr[:2]))
+        speed = ca.fmax(ca.sqrt(ca.sumsqr(z[3:5])), ca.mmax(ca.fabs(z[6:])) * params.wheel_radius_m)
+        chk = ca.vertcat(dist, speed, ca.mmax(ca.fabs(sz)))
+        mstage = ca.Function("hil_merit_stage", [x, z, u, pk, xr, wq, ws, db], [ca.vertcat(gap, cost, chk)])
         mmap = mstage.map(N, "serial")
         # exact-penalty weights from the gap multipliers (q is half the cost gradient), floored per state
         Mu = cfg.merit_multiplier_factor * 2.0 * ca.fabs(Nu) + ca.repmat(
@@ -395,14 +469,23 @@ class RtiFunctions:
             Ws,
             ca.repmat(dbm, 1, N),
         )
+        # [cost, gap penalty, max distance to the reference, max speed, max |slip velocity|] (cut horizon)
         mer = ca.Function(
             f"hil_rti_merit_{N}",
             [X0m, dXm, am, Us, P, Xr, Wq, Ws, dbm, Mum],
-            [ca.vertcat(ca.sum2(mask * m_t[N_X, :]), ca.sum2(mask * ca.sum1(Mum * m_t[:N_X, :])))],
+            [
+                ca.vertcat(
+                    ca.sum2(mask * m_t[N_X, :]),
+                    ca.sum2(mask * ca.sum1(Mum * m_t[:N_X, :])),
+                    ca.mmax(mask * m_t[N_X + 1, :]),
+                    ca.mmax(mask * m_t[N_X + 2, :]),
+                    ca.mmax(mask * m_t[N_X + 3, :]),
+                )
+            ],
         )
         name = f"hil_rti_lin_{N}_{Nc}"
         lin = ca.Function(
-            name, [X, Us, P, Xr, Wq, Ws, dbm, tail], [Jout, Rout, Gacc, Xu, Mu, ca.vertcat(J0, pen0)]
+            name, [X, Us, P, Xr, Wq, Ws, dbm, tail, nem], [Rout, Gacc, Xu, Mu, ca.vertcat(J0, pen0)]
         )
         self.lin_fn, self.build = compile_function(lin, model.compile)
         self.lin = BufferedFunction(self.lin_fn)
@@ -442,7 +525,8 @@ class RtiSolver:
         self.w_du = cfg.du_weight / cfg.du_scale_nm**2
         self._du_cache: dict[int, np.ndarray] = {}
         self._counts_cache: dict[int, np.ndarray] = {}
-        self._out_rows = np.tile(np.arange(N_ROWS) < 3, cfg.np_steps)
+        self._weights_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._hess_cache: dict[tuple, np.ndarray] = {}
         self._cost_growth_run = 0
         self._last_cost: float | None = None
         opts: dict = {"print_time": False}
@@ -484,7 +568,13 @@ class RtiSolver:
 
     # ---- pieces --------------------------------------------------------------------------------------
     def _weights(self, ne: int) -> tuple[np.ndarray, np.ndarray]:
-        """(Wq (3, N), Ws (1, N)): square roots of the stage weights at k = 1..N (cut at ne)."""
+        """(Wq (3, N), Ws (1, N)): square roots of the stage weights at k = 1..N (cut at ne), cached."""
+        w = self._weights_cache.get(ne)
+        if w is None:
+            w = self._weights_cache[ne] = self._make_weights(ne)
+        return w
+
+    def _make_weights(self, ne: int) -> tuple[np.ndarray, np.ndarray]:
         N = self.cfg.np_steps
         W = np.zeros((3, N))
         W[:, :ne] = self.q[:, None]
@@ -492,6 +582,20 @@ class RtiSolver:
         Ws = np.zeros((1, N))
         Ws[0, :ne] = self.w_slip
         return np.sqrt(W), np.sqrt(Ws)
+
+    def _input_hessian(self, nbe: int, ne: int, with_prev: bool) -> np.ndarray:
+        """(nbe, nbe) Hessian of the R and input-rate terms (constant for given cut and u_prev presence):
+        R counts on the diagonal, w_du D'D; without a previous command no rate term on the first block."""
+        key = (nbe, ne, with_prev)
+        H = self._hess_cache.get(key)
+        if H is None:
+            H = np.diag(np.repeat(self._counts(ne) * self.r, N_U))
+            if self.w_du > 0.0:
+                H = H + self.w_du * self._du_matrix(nbe)
+                if not with_prev:
+                    H[:N_U, :N_U] -= self.w_du * np.eye(N_U)
+            self._hess_cache[key] = H
+        return H
 
     def _du_matrix(self, nbe: int) -> np.ndarray:
         """D'D of the block differences U_b - U_{b-1}, b = 0..nbe/4-1 (U_{-1} fixed), (nbe, nbe)."""
@@ -525,9 +629,9 @@ class RtiSolver:
                 c += self.w_du * float(d0 @ d0)
         return c
 
-    def _merit(self, Xlin, dX, alpha, U, data: StageData, Wq, Ws, Mu) -> tuple[float, float]:
-        """(cost J, penalty sum_k mu_k' |G_k|) at the trial point (Xlin + alpha dX, U (Nc, 4)) over the
-        cut horizon."""
+    def _merit(self, Xlin, dX, alpha, U, data: StageData, Wq, Ws, Mu) -> tuple[float, float, np.ndarray]:
+        """(cost J, penalty sum_k mu_k' |G_k|, [max distance to the reference m, max speed m/s, max |slip
+        velocity| m/s]) at the trial point (Xlin + alpha dX, U (Nc, 4)) over the cut horizon."""
         (m,) = self.fns.merit.call(
             Xlin.T,
             dX.T,
@@ -540,7 +644,8 @@ class RtiSolver:
             self.cfg.slip_deadband_mps,
             Mu,
         )
-        return float(m[0, 0]) + self._input_cost(U, data.n_eff, data.u_prev), float(m[1, 0])
+        m = m.ravel()
+        return float(m[0]) + self._input_cost(U, data.n_eff, data.u_prev), float(m[1]), m[2:].copy()
 
     def _qp(self, H: np.ndarray, grad: np.ndarray, lb: np.ndarray, ub: np.ndarray):
         """min 1/2 dU' H dU + grad' dU, lb <= dU <= ub, over the first len(grad) inputs: (dU or None, status).
@@ -570,21 +675,67 @@ class RtiSolver:
             return None, str(st.get("return_status", "qp not solved"))
         return np.asarray(sol["x"]).ravel()[:n], f"{self.cfg.qp_solver}"
 
-    def _check_plan(self, X: np.ndarray, data: StageData) -> str:
-        """'' if the plan X (N+1, 10) is sane over the cut horizon, else the divergence reason."""
-        cfg, ne = self.cfg, data.n_eff
-        Xe = X[: ne + 1]
-        if not np.all(np.isfinite(Xe)):
+    def _check_plan(self, X: np.ndarray, data: StageData, chk: np.ndarray) -> str:
+        """'' if the plan X (N+1, 10) is sane over the cut horizon, else the divergence reason; ``chk`` is
+        the merit function's [max distance to the reference, max speed, max |slip velocity|] of X."""
+        cfg = self.cfg
+        if not (np.all(np.isfinite(X[: data.n_eff + 1])) and np.all(np.isfinite(chk))):
             return "diverged_nonfinite"
-        d = np.hypot(Xe[:, 0] - data.x_ref[: ne + 1, 0], Xe[:, 1] - data.x_ref[: ne + 1, 1])
-        speed = np.hypot(Xe[:, 3], Xe[:, 4])
-        rim = np.max(np.abs(Xe[:, 6:])) * self.model.params.wheel_radius_m
-        if np.max(d) > d[0] + cfg.diverge_pos_m or max(np.max(speed), rim) > cfg.diverge_speed_mps:
+        d0 = math.hypot(data.x0[0] - data.x_ref[0, 0], data.x0[1] - data.x_ref[0, 1])
+        if chk[0] > d0 + cfg.diverge_pos_m or chk[1] > cfg.diverge_speed_mps:
             return "diverged_far"
-        sig = np.einsum("kij,kj->ki", slip_velocity_rows(data.p[:ne], self.model.params), Xe[1:])
-        if np.max(np.abs(sig)) > cfg.diverge_slip_mps:
+        if chk[2] > cfg.diverge_slip_mps:
             return "diverged_slip"
         return ""
+
+    def _linearise(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, tail: bool):
+        """One call of the compiled linearisation and condensing; the Gauss-Newton rows in numpy.
+
+        Returns (Xlin (N+1, 10) the points used, Xz = Xlin + g, Gv (ne, nb, 10) view with [k, j, i] =
+        dx_{k+1,i}/dU_j, Ja (rows, nbe), ra (rows,), Mu (10, N), M0 (2, 1)).
+        """
+        cfg, idx, nb = self.cfg, self.idx, self.nb
+        ne = data.n_eff
+        nbe = int(idx[ne - 1] + 1) * N_U
+        Xlin = Xbar.copy()
+        Xlin[0] = data.x0
+        Wq, Ws = self._weights(ne)
+        Ro, Go, Xu, Mu, M0 = self.fns.lin.call(
+            Xlin.T, Ubar[idx].T, data.p.T, data.x_ref[1:].T, Wq, Ws, cfg.slip_deadband_mps, float(tail), ne
+        )
+        Xlin = Xu.T.copy()
+        Xz = np.vstack([Xlin[:1], Ro[N_ROWS : N_ROWS + N_X, :].T])  # X + g (dU = 0)
+        Gv = Go.T[:ne, : N_X * nb].reshape(ne, nb, N_X)
+        # Gauss-Newton rows: the outputs (weighted G rows), and the slip rows outside the dead band only
+        Ja = (Wq[:, :ne].T[:, :, None] * Gv[:, :nbe, :3].transpose(0, 2, 1)).reshape(3 * ne, nbe)
+        ra = Ro[:3, :ne].T.reshape(-1)
+        rs = Ro[3:N_ROWS, :ne]
+        wheel, ks = np.nonzero(rs)
+        if len(ks):
+            C = slip_velocity_rows(data.p[ks], self.model.params)[np.arange(len(ks)), wheel]  # (n, 10)
+            Js = Ws[0, ks, None] * np.einsum("ni,nji->nj", C, Gv[ks, :nbe, :])
+            Ja = np.vstack([Ja, Js])
+            ra = np.concatenate([ra, rs[wheel, ks]])
+        return Xlin, Xz, Gv, Ja, ra, Mu.copy(), M0.copy()
+
+    def _hessian(self, data: StageData, Ubar: np.ndarray, Ja: np.ndarray, ra: np.ndarray):
+        """(H, grad) of the condensed QP 1/2 dU' H dU + grad' dU (half the cost's quadratic model)."""
+        ne = data.n_eff
+        nbe = Ja.shape[1]
+        H = Ja.T @ Ja
+        grad = Ja.T @ ra
+        Hc = self._input_hessian(nbe, ne, data.u_prev is not None)
+        H += Hc
+        grad += Hc @ Ubar.reshape(-1)[:nbe]
+        if data.u_prev is not None and self.w_du > 0.0:
+            grad[:N_U] -= self.w_du * np.asarray(data.u_prev, float)
+        return H, grad
+
+    def condensed_qp(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(H, grad, Xlin) of the condensed QP at the guess (no tail replacement), for inspection/tests."""
+        Xlin, _, _, Ja, ra, _, _ = self._linearise(data, Ubar, Xbar, tail=False)
+        H, grad = self._hessian(data, Ubar, Ja, ra)
+        return H, grad, Xlin
 
     def _iterate(
         self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, tail: bool, final: bool
@@ -594,44 +745,20 @@ class RtiSolver:
         Blocks whose inputs act only beyond the cut horizon are not QP variables (they keep Ubar).
         """
         cfg, idx = self.cfg, self.idx
-        N, ne = cfg.np_steps, data.n_eff
+        ne = data.n_eff
         nbe = int(idx[ne - 1] + 1) * N_U  # active input variables
         nb = self.nb
         info: dict = {"safeguard": {}}
         sg = info["safeguard"]
-        Xlin = Xbar.copy()
-        Xlin[0] = data.x0
-        Wq, Ws = self._weights(ne)
         t0 = time.perf_counter()
-        Jo, Ro, Go, Xu, Mu, M0 = self.fns.lin.call(
-            Xlin.T, Ubar[idx].T, data.p.T, data.x_ref[1:].T, Wq, Ws, cfg.slip_deadband_mps, float(tail)
-        )
+        Xlin, Xz, Gv, Ja, ra, Mu, M0 = self._linearise(data, Ubar, Xbar, tail)
         t1 = time.perf_counter()
-        Xlin = Xu.T.copy()
-        Jf = Jo.T.reshape(N * N_ROWS, nb)[: ne * N_ROWS, :nbe]
-        r = Ro[:N_ROWS, :ne].T.reshape(-1)
-        Xz = np.vstack([Xlin[:1], Ro[N_ROWS : N_ROWS + N_X, :].T])  # X + g (dU = 0)
-        # rows that cost: the outputs, and the slip rows outside the dead band (the others are zero)
-        rows = self._out_rows[: ne * N_ROWS] | (r != 0.0)
-        Ja, ra = Jf[rows], r[rows]
-        H = Ja.T @ Ja
-        grad = Ja.T @ ra
+        H, grad = self._hessian(data, Ubar, Ja, ra)
         if not (np.all(np.isfinite(H)) and np.all(np.isfinite(grad)) and np.all(np.isfinite(Xz))):
             sg["diverged_nonfinite"] = 1
             return SolveResult(Ubar, Xbar, False, "non-finite linearisation", info=info)
-        diag = np.repeat(self._counts(ne) * self.r, N_U)
-        H[np.diag_indices(nbe)] += diag
+        Wq, Ws = self._weights(ne)
         ub = Ubar.reshape(-1)
-        grad += diag * ub[:nbe]
-        if self.w_du > 0.0:
-            Dd = self._du_matrix(nbe)
-            H += self.w_du * Dd
-            grad += self.w_du * (Dd @ ub[:nbe])
-            if data.u_prev is not None:
-                grad[:N_U] -= self.w_du * np.asarray(data.u_prev, float)
-            else:  # no previous command: no rate cost on the first block
-                H[:N_U, :N_U] -= self.w_du * np.eye(N_U)
-                grad[:N_U] -= self.w_du * ub[:N_U]
         lb, ubd = cfg.u_min_nm - ub, cfg.u_max_nm - ub
         t2 = time.perf_counter()
         dUe, status = self._qp(H, grad, lb, ubd)
@@ -642,7 +769,6 @@ class RtiSolver:
         info["qp_status"] = status
         dU = np.zeros(nb)
         dU[:nbe] = dUe
-        Gv = Go.T[:ne, : N_X * nb].reshape(ne, nb, N_X)  # view: [k, j, i] = dx_{k+1,i} / dU_j
         dX = np.zeros_like(Xlin)
         dX[1:] = Xz[1:] - Xlin[1:]
         dX[1 : ne + 1] += np.einsum("kji,j->ki", Gv[:, :nbe, :], dUe)
@@ -660,8 +786,8 @@ class RtiSolver:
             accepted = False
             for _ in range(cfg.max_backtracks + 1):
                 Ua = np.clip(Ubar + alpha * dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
-                Ja, tha = self._merit(Xlin, dX, alpha, Ua, data, Wq, Ws, Mu)
-                phia = Ja + tha
+                cost_a, tha, chk = self._merit(Xlin, dX, alpha, Ua, data, Wq, Ws, Mu)
+                phia = cost_a + tha
                 armijo = phia <= phi0 - cfg.armijo_eta * alpha * max(pred, 0.0)
                 if np.isfinite(phia) and (armijo or tha <= cfg.merit_gap_tol):
                     accepted = True
@@ -674,10 +800,12 @@ class RtiSolver:
                 return SolveResult(Ubar, Xbar, False, "diverging plan: step_rejected", info=info)
         else:
             info["alpha"] = 1.0
+            U1 = np.clip(Ubar + dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
+            _, _, chk = self._merit(Xlin, dX, 1.0, U1, data, Wq, Ws, Mu)
         info["time_ms"]["safeguard"] = 1e3 * (time.perf_counter() - t3)
         U = np.clip(ub + alpha * dU, cfg.u_min_nm, cfg.u_max_nm).reshape(cfg.nc_steps, N_U)
         X = Xlin + alpha * dX
-        reason = self._check_plan(X, data)
+        reason = self._check_plan(X, data, chk)
         if not reason and final and cfg.line_search:
             cost = float(info["merit"])
             last = self._last_cost

@@ -15,6 +15,7 @@ from hil_gateway.control.mpc import (
     N_ROWS,
     PredictionModel,
     RtiFunctions,
+    RtiSolver,
     StageData,
     block_index,
     slip_velocity_rows,
@@ -117,12 +118,11 @@ def test_compiled_condensing_equals_a_numpy_reference_on_a_random_problem():
     Ws = rng.uniform(1, 100, (1, N))
     db = 0.005
     # tail 0; the first-stage Newton replaces X[1] only if it lowers the residual: use the node it uses
-    Jo, Ro, Go, Xu, Mu, _ = (a.copy() for a in fns.lin.call(X.T, U[idx].T, P.T, Xr.T, Wq, Ws, db, 0.0))
+    Ro, Go, Xu, Mu, _ = (a.copy() for a in fns.lin.call(X.T, U[idx].T, P.T, Xr.T, Wq, Ws, db, 0.0, N))
     Xused = Xu.T
     np.testing.assert_array_equal(Xused[2:], X[2:])
     J, r, Xz, G, g, nu = _reference_condensing(model, cfg, Xused, U, P, Xr, Wq, Ws, db)
-    assert np.max(np.abs(J)) > 1.0 and np.count_nonzero(r[3::N_ROWS]) > 0  # slip rows active somewhere
-    np.testing.assert_allclose(Jo.T.reshape(N * N_ROWS, nb), J, atol=1e-9 * np.max(np.abs(J)))
+    assert np.count_nonzero(r.reshape(N, N_ROWS)[:, 3:]) > 0  # slip rows active somewhere
     np.testing.assert_allclose(Ro[:N_ROWS].T.reshape(-1), r, atol=1e-9 * np.max(np.abs(r)))
     np.testing.assert_allclose(Ro[N_ROWS : N_ROWS + N_X].T, Xz[1:], atol=1e-9)
     Gc = Go.T[:, : N_X * nb].reshape(N, nb, N_X).transpose(0, 2, 1)
@@ -130,6 +130,25 @@ def test_compiled_condensing_equals_a_numpy_reference_on_a_random_problem():
     np.testing.assert_allclose(Go[N_X * nb :].T, g[1:], atol=1e-9)
     mu_ref = cfg.merit_multiplier_factor * 2.0 * np.abs(nu.T) + (cfg.merit_gap_weight / model.scales)[:, None]
     np.testing.assert_allclose(Mu, mu_ref, rtol=1e-8, atol=1e-9)
+    # and the QP the solver assembles (its own weights, u_prev given) equals the reference condensed QP
+    solver = RtiSolver(model, cfg)
+    Xs = X.copy()
+    Xs[:, 6:] += rng.normal(0, 2.0, (N + 1, 4))  # wheel slip beyond the 0.06 m/s dead band here and there
+    x_ref = np.vstack([X[:1, :3], Xr])
+    u_prev = rng.normal(0.1, 0.1, N_U)
+    data = StageData(x0=Xs[0], x_ref=x_ref, p=P, n_eff=N, u_prev=u_prev)
+    H, grad, Xlin = solver.condensed_qp(data, U, Xs)
+    Wq2, Ws2 = solver._weights(N)
+    J, r, *_ = _reference_condensing(model, cfg, Xlin, U, P, Xr, Wq2, Ws2, cfg.slip_deadband_mps)
+    assert np.count_nonzero(r.reshape(N, N_ROWS)[:, 3:]) > 0
+    wdu = cfg.du_weight / cfg.du_scale_nm**2
+    Hu = np.diag(np.repeat(np.bincount(idx, minlength=Nc) * solver.r, N_U))
+    Dm = np.eye(Nc) - np.eye(Nc, k=-1)
+    Hu += wdu * np.kron(Dm.T @ Dm, np.eye(N_U))
+    gu = Hu @ U.reshape(-1)
+    gu[:N_U] -= wdu * u_prev
+    np.testing.assert_allclose(H, J.T @ J + Hu, rtol=1e-9, atol=1e-9 * np.max(np.abs(H)))
+    np.testing.assert_allclose(grad, J.T @ r + gu, rtol=1e-9, atol=1e-9 * np.max(np.abs(grad)))
 
 
 def test_safeguard_rejects_a_diverging_step_and_counts_it():
