@@ -77,6 +77,8 @@ class ControllerConfig:
             k_i int e_lat), rad per m and per m s: cross-track correction with integral action, so that a
             steering bias or a side slope leaves no steady lateral error (docs/controller.md).
         lateral_filter_s: time constant of the low-pass on the lateral error for k_p, s.
+        heading_error_max_m: the lateral error is clipped to +-this for k_p (large offsets are the MPC's
+            own position cost's business; a larger heading offset there spun the wheels).
         integral_min_speed_mps: the integrators hold while the reference is slower than this.
         integral_limit_m, integral_limit_rad: clamps of the target shift and the heading offset.
         integral_freeze_m: the integrators hold while the error is beyond this (start-up, stops).
@@ -113,7 +115,7 @@ class ControllerConfig:
     stale_repeats: int = 0
     stale_speed_mps: float = 0.05
     du_weight: float = 1.0
-    du_scale_nm: float = 0.02
+    du_scale_nm: float = 0.05
     guess_substeps: int = 4
     first_stage_newton: int = 3
     line_search: bool = True
@@ -132,6 +134,7 @@ class ControllerConfig:
     integral_gain_lateral_1ps: float = 0.0
     integral_gain_heading_radpms: float = 0.04
     heading_gain_radpm: float = 0.3
+    heading_error_max_m: float = 0.1
     lateral_filter_s: float = 0.5
     integral_min_speed_mps: float = 0.1
     integral_limit_m: float = 0.3

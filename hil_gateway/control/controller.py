@@ -243,7 +243,7 @@ class EventMpcController:
             i_lat = min(max(self._integral_m[1] + cfg.dt_s * e_lat, -lim_lat), lim_lat)
             self._integral_m = (i_al, i_lat)
         a = min(1.0, cfg.dt_s / max(cfg.lateral_filter_s, 1e-9))
-        e_lat_c = min(max(e_lat, -cfg.integral_freeze_m), cfg.integral_freeze_m)
+        e_lat_c = min(max(e_lat, -cfg.heading_error_max_m), cfg.heading_error_max_m)
         self._lat_filt += a * (e_lat_c - self._lat_filt)
         sh_al = -cfg.integral_gain_along_1ps * self._integral_m[0]
         sh_lat = -cfg.integral_gain_lateral_1ps * self._integral_m[1]

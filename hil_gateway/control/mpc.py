@@ -784,7 +784,8 @@ class RtiSolver:
             pred = phi0 - m1
             info.update(pred=pred, model1=m1)
             accepted = False
-            for _ in range(cfg.max_backtracks + 1):
+            for i in range(cfg.max_backtracks + 1):
+                alpha = 0.5**i
                 Ua = np.clip(Ubar + alpha * dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
                 cost_a, tha, chk = self._merit(Xlin, dX, alpha, Ua, data, Wq, Ws, Mu)
                 phia = cost_a + tha
@@ -792,12 +793,14 @@ class RtiSolver:
                 if np.isfinite(phia) and (armijo or tha <= cfg.merit_gap_tol):
                     accepted = True
                     break
-                sg["backtrack"] = sg.get("backtrack", 0) + 1
-                alpha *= 0.5
+                if i < cfg.max_backtracks:
+                    sg["backtrack"] = sg.get("backtrack", 0) + 1
+            if not accepted:  # keep the smallest step tried; the plan checks below decide on it
+                if not np.isfinite(phia):
+                    sg["step_rejected"] = 1
+                    return SolveResult(Ubar, Xbar, False, "diverging plan: step_rejected", info=info)
+                sg["min_step"] = 1
             info.update(alpha=alpha, merit0=phi0, merit=phia, gap0=th0, gap=tha)
-            if not accepted:
-                sg["step_rejected"] = 1
-                return SolveResult(Ubar, Xbar, False, "diverging plan: step_rejected", info=info)
         else:
             info["alpha"] = 1.0
             U1 = np.clip(Ubar + dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
