@@ -52,7 +52,7 @@ class ControllerConfig:
         du_weight, du_scale_nm: input-rate penalty w_du = du_weight / du_scale^2 on the change of the
             torque from one control step to the next (and from the torque applied last cycle): keeps
             sensor noise from becoming torque noise (1 cm of position noise moved the first torque by
-            0.22 N m without it, 0.009 N m with it; docs/controller.md "Weights from the sensor noise").
+            0.22 N m without it, 0.022 N m with it; docs/controller.md "Weights from the sensor noise").
         guess_substeps: linearly-implicit Euler sub-steps of the guess integrator (cold-start rollout,
             new last node of the shifted trajectory); one 20 ms step is chaotic in turns of R <= 4 m.
         first_stage_newton: Newton iterations on the first stage from the measured state.

@@ -394,9 +394,12 @@ class RtiFunctions:
         acc = ca.MX.zeros(N_X * N_U + N_X, 1)  # [vec(G) (10 x w); g]
         w_prev = N_U
         Gparts, Rparts = [], []
+        # chunk widths rounded up to thirds of nb: fewer distinct step functions (the generated C and its
+        # build time grow with each), for about 5 % more work than exact widths
+        quantum = N_U * max(1, -(-Nc // 3))
         for s0 in range(0, N, CHUNK):
             s1 = min(s0 + CHUNK, N)
-            w = N_U * (int(idx[s1 - 1]) + 1)
+            w = min(nb, -(-N_U * (int(idx[s1 - 1]) + 1) // quantum) * quantum)
             if w > w_prev:  # widen G with the zero columns of the blocks entering this chunk
                 acc = ca.vertcat(acc[: N_X * w_prev], ca.MX.zeros(N_X * (w - w_prev), 1), acc[N_X * w_prev :])
             Dj = ca.vertcat(
@@ -499,11 +502,14 @@ class RtiSolver:
     One cycle (``_iterate``): linearise at the shifted previous trajectory and condense (one compiled
     call), H = J'J + R + input-rate terms, QP, then the safeguard:
 
-    - step-size control: the full step (alpha = 1) is accepted if the merit phi = J + mu theta (J the
-      cost, theta the scaled l1 norm of the implicit-Euler gaps, mu = ``merit_gap_weight``) decreases by
-      at least eta alpha times the decrease the linear model predicts (Armijo); otherwise alpha is halved
-      up to ``max_backtracks`` times (``backtrack`` counted); if no alpha passes, the step is rejected
-      (``step_rejected``) and the plan counts as diverging;
+    - step-size control: the full step (alpha = 1) is accepted if the merit phi = J + sum_k mu_k'|G_k|
+      (J the cost, G_k the implicit-Euler gaps, mu_k above the gap multipliers from the adjoint pass,
+      floored by ``merit_gap_weight`` per state scale) decreases by at least eta alpha times the
+      decrease the QP model predicts (Armijo), or if the gap penalty is below ``merit_gap_tol``;
+      otherwise alpha is halved
+      up to ``max_backtracks`` times (``backtrack`` counted); if no alpha passes, the smallest is kept
+      (``min_step``) and the plan checks decide; a merit that is non-finite at every alpha rejects the
+      step (``step_rejected``, a diverging plan);
     - plan checks on the accepted trajectory: non-finite (``diverged_nonfinite``), a predicted pose more
       than ``diverge_pos_m`` further from the reference than the measured one or a speed beyond
       ``diverge_speed_mps`` (``diverged_far``), a slip velocity beyond ``diverge_slip_mps``
