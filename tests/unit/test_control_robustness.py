@@ -11,6 +11,7 @@ from test_control_mpc import straight  # tests/unit is on sys.path (no __init__.
 
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
+from hil_gateway.control.mpc import slip_velocity_rows
 from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.obstacles import ObstacleEvent
@@ -133,7 +134,7 @@ def test_start_off_the_reference_converges_without_wheel_spin(lateral_m):
 def test_a_measured_slip_inside_the_dead_band_costs_nothing():
     # the measured slip velocity (INS velocity vs encoder speed) carries sensor noise (0.02-0.03 m/s):
     # inside the band (0.06 m/s) the first command is the one without any slip penalty; a plan at the
-    # traction limit (0.5 m behind the reference), where the slip leaves the band, is changed by it
+    # traction limit (0.5 m behind the reference), whose slip leaves the band, is pulled back by it
     sc = straight()
     x = sc.initial_state.copy()
     x[3] += 0.04  # 0.04 m/s apparent slip on every wheel (2 sigma of the INS velocity noise)
@@ -144,8 +145,12 @@ def test_a_measured_slip_inside_the_dead_band_costs_nothing():
     assert np.allclose(first[0.0], first[30.0], atol=1e-6)
     x = sc.initial_state.copy()
     x[0] -= 0.5
-    cmds = [
-        EventMpcController(ControllerConfig.preset("no2", slip_weight=sw), PARAMS, sc).step(0.0, x)
-        for sw in (0.0, 30.0)
-    ]
-    assert np.max(np.abs(cmds[0].motor_torque_nm - cmds[1].motor_torque_nm)) > 1e-3
+    slip = {}
+    for sw in (0.0, 30.0):
+        ctl = EventMpcController(ControllerConfig.preset("no2", slip_weight=sw), PARAMS, sc)
+        ctl.step(0.0, x)
+        _, _, p = ctl.horizon(0.0)
+        plan = ctl._X[:-1]  # the plan's states x_1..x_N (shifted by one for the next cycle)
+        slip[sw] = np.max(np.abs(np.einsum("kij,kj->ki", slip_velocity_rows(p, PARAMS), plan)))
+    assert slip[0.0] > ctl.cfg.slip_deadband_mps  # without the penalty the plan leaves the band
+    assert slip[30.0] < slip[0.0] - 0.005  # the penalty pulls it back
