@@ -118,11 +118,14 @@ class EventMpcController:
             config.integral_gain_lateral_1ps,
             config.integral_gain_heading_radpms,
         )
-        self._integral_on = max(*k, config.heading_gain_radpm) > 0.0
+        self._integral_on = max(*k, config.heading_gain_radpm, config.integral_grade_radpms) > 0.0
         lim_lat = config.integral_limit_m / k[1] if k[1] > 0.0 else math.inf
         if k[2] > 0.0:
             lim_lat = min(lim_lat, config.integral_limit_rad / k[2])
-        self._integral_lim = (config.integral_limit_m / k[0] if k[0] > 0.0 else math.inf, lim_lat)
+        lim_al = config.integral_limit_m / k[0] if k[0] > 0.0 else math.inf
+        if config.integral_grade_radpms > 0.0:
+            lim_al = min(lim_al, config.integral_grade_limit_rad / config.integral_grade_radpms)
+        self._integral_lim = (lim_al, lim_lat)
         self._lat_filt = 0.0  # low-passed lateral error, m
         self._t = 0.0
 
@@ -258,6 +261,13 @@ class EventMpcController:
         out[:, 2] -= min(max(dpsi, -cfg.integral_limit_rad), cfg.integral_limit_rad)
         return out
 
+    def _grade_estimate(self) -> float:
+        """Equivalent grade of the longitudinal disturbance, rad: -k_g int e_along, clamped (a robot that
+        lags behind (e_along < 0) is held back by a load the model does not see: a slope, rolling
+        resistance, a drive's torque error); the prediction model applies it as its grade parameter."""
+        g = -self.cfg.integral_grade_radpms * self._integral_m[0]
+        return min(max(g, -self.cfg.integral_grade_limit_rad), self.cfg.integral_grade_limit_rad)
+
     def _count(self, counts: dict) -> None:
         for k, v in counts.items():
             self.stats.safeguard[k] = self.stats.safeguard.get(k, 0) + v
@@ -321,7 +331,11 @@ class EventMpcController:
             u_prev = self._last_u if self.stats.cycles > 1 else None  # the torque applied last cycle
             self._t = t_s
             x_target = self._integral_reference(x_use, x_ref)
-            data = StageData(x0=x_use, x_ref=x_target, p=p, n_eff=n_eff, u_prev=u_prev)
+            p_mpc = p
+            if self.cfg.integral_grade_radpms > 0.0:  # the along-track integral as a longitudinal load
+                p_mpc = p.copy()
+                p_mpc[:, 5] = self._grade_estimate()
+            data = StageData(x0=x_use, x_ref=x_target, p=p_mpc, n_eff=n_eff, u_prev=u_prev)
             try:
                 res = self._solve(data)
                 ok, status, iterations = res.ok, res.status, res.iterations

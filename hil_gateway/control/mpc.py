@@ -26,10 +26,11 @@ steering (eqs 1-2) and track width d(t_j + k h): constant while Gamma = 0, varyi
 
 RTI: one Gauss-Newton SQP step per cycle on the multiple-shooting form (the states are iterates, so
 each cycle also takes one Newton step on the implicit-Euler equations), linearised along the shifted
-previous trajectory. Linearisation, condensing and the Gauss-Newton rows run in one C-generated
-CasADi function (``RtiFunctions.lin``); the Hessian J'J is one BLAS call and the QP is dense in the
-Nc*4 blocked inputs (Cholesky if the bounds are inactive, else daqp). A safeguard backtracks the step
-on a merit function (cost + shooting-gap residual) and rejects diverging plans (see ``RtiSolver``).
+previous trajectory. Linearisation and condensing run in one C-generated CasADi function
+(``RtiFunctions.lin``); numpy forms the Gauss-Newton rows from its output and J'J with one BLAS call;
+the QP is dense in the Nc*4 blocked inputs (one linear solve if the bounds are inactive, else daqp).
+A safeguard backtracks the step on a merit function (cost + shooting-gap penalty) and rejects
+diverging plans (``RtiSolver``).
 
 IPOPT: the same multiple-shooting NLP with the implicit-Euler residuals as equality constraints,
 solved to convergence.

@@ -228,7 +228,7 @@ def test_offset_free_tracking_of_a_steering_bias(steering_bias):
     assert np.mean(np.abs(lat[-100:])) < 0.003  # the last 2 s: the steady lateral error is gone
     # without the integral action the same bias leaves a growing/steady offset of centimetres
     cfg0 = ControllerConfig.preset(
-        "no2", integral_gain_heading_radpms=0.0, heading_gain_radpm=0.0, integral_gain_along_1ps=0.0
+        "no2", integral_gain_heading_radpms=0.0, heading_gain_radpm=0.0, integral_grade_radpms=0.0
     )
     res0 = run_closed_loop(dataclasses.replace(sc, duration_s=8.0), PARAMS, cfg0)
     assert np.mean(np.abs(_lateral(res0.log.arrays())[-100:])) > 0.02
