@@ -137,7 +137,7 @@ class ControllerConfig:
     cost_growth_cycles: int = 3
     reinit_on_divergence: bool = True
     integral_gain_along_1ps: float = 0.0
-    integral_grade_radpms: float = 3.0
+    integral_grade_radpms: float = 6.0
     integral_grade_limit_rad: float = 0.5
     integral_gain_lateral_1ps: float = 0.0
     integral_gain_heading_radpms: float = 0.04
