@@ -76,7 +76,7 @@ class ControllerConfig:
             error), so the plan holds the torque the load needs without a lag to justify it.
         integral_gain_along_1ps: alternative along-path integral action, 1/s: the target moves by
             -k_i int e_along (default 0: with the input-rate term it left 6 cm transients on the route's
-            slope against 3.8 cm with the grade estimate).
+            slope against 2.2 cm with the grade estimate).
         integral_gain_lateral_1ps: the same across the path (default 0: the lateral error is corrected
             through the heading target, below).
         heading_gain_radpm, integral_gain_heading_radpms: heading target offset -(k_p e_lat_filtered +

@@ -307,7 +307,7 @@ class PredictionModel:
 
 
 class RtiFunctions:
-    """The C-generated per-cycle function of the RTI: linearisation, condensing, Gauss-Newton rows.
+    """The C-generated per-cycle functions of the RTI: linearisation and condensing, and the merit.
 
     ``lin(X, Us, P, Xr, Wq, Ws, db, tail, n_eff)`` with X (10, N+1) the linearisation points (X[:, 0]
     = x0), Us (4, N) stage inputs, P (6, N), Xr (3, N) the target at k = 1..N, Wq (3, N) square roots
