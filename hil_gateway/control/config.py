@@ -38,7 +38,8 @@ class ControllerConfig:
             velocities (soft state set chi of eq 14, docs/controller.md).
         slip_deadband_mps: only the slip velocity beyond +-this (m/s) is penalised (a soft bound, not a
             slip regulator): a quadratic penalty on the whole measured slip velocity, a difference of
-            two sensors (INS velocity, encoder wheel speed), made the CAN loop a limit cycle.
+            two sensors (INS velocity, encoder wheel speed), made the CAN loop a limit cycle. 0.06 m/s:
+            3 sigma of the INS velocity noise (0.02 m/s RMS, 2 sigma at 0.03), docs/controller.md.
         traction_factor: the motor torque is further bounded to this fraction of the torque that
             reaches the tire's peak friction with a quarter of the weight per wheel (controller.
             traction_torque_limit_nm); None: the eq 15 bounds only. With U = [-10, 10] N m the wheels
@@ -48,6 +49,45 @@ class ControllerConfig:
             bit-identical stale_repeats times in a row while the robot moves faster than stale_speed_mps
             (body or wheel rim speed, m/s) is a frozen estimate and treated as a bad state. 0 (default):
             off; the service's supervisor watches each feedback stream's age instead.
+        du_weight, du_scale_nm: input-rate penalty w_du = du_weight / du_scale^2 on the change of the
+            torque from one control step to the next (and from the torque applied last cycle): keeps
+            sensor noise from becoming torque noise (1 cm of position noise moved the first torque by
+            0.22 N m without it, 0.022 N m with it; docs/controller.md "Weights from the sensor noise").
+        guess_substeps: linearly-implicit Euler sub-steps of the guess integrator (cold-start rollout,
+            new last node of the shifted trajectory); one 20 ms step is chaotic in turns of R <= 4 m.
+        first_stage_newton: Newton iterations on the first stage from the measured state.
+        line_search: backtracking on the merit function (``RtiSolver``); off: always the full step.
+        merit_gap_weight: floor of the merit's penalty weight per state, per state scale (mpc.
+            state_scales) of gap; merit_multiplier_factor: the weight is at least this times the gap
+            multiplier estimate (exact penalty: > 1).
+        merit_gap_tol: a step whose gap penalty is below this (cost units: 1 = 1 cm of error at one
+            stage) is accepted without the Armijo test.
+        armijo_eta, max_backtracks: sufficient decrease factor; step halvings before a step is rejected.
+        diverge_pos_m, diverge_speed_mps, diverge_slip_mps: a plan is diverging if a predicted pose is
+            this much further from the reference than the measured one, a speed (body or rim) beyond,
+            or a slip velocity beyond.
+        cost_growth_factor, cost_growth_cycles: ... or if its cost grows by this factor in this many
+            cycles in a row.
+        reinit_on_divergence: on a diverging plan, re-initialise once from a safe guess (the last
+            applied torque held, rolled out from the measured state) before the fallback.
+        integral_grade_radpms, integral_grade_limit_rad: integral action along the path as a disturbance
+            in the prediction: the model's grade parameter is -k_g int e_along (rad per m s), clamped; it
+            stands for any unmodelled longitudinal load (slope, rolling resistance, a drive's torque
+            error), so the plan holds the torque the load needs without a lag to justify it.
+        integral_gain_along_1ps: alternative along-path integral action, 1/s: the target moves by
+            -k_i int e_along (default 0: with the input-rate term it left 6 cm transients on the route's
+            slope against 2.2 cm with the grade estimate).
+        integral_gain_lateral_1ps: the same across the path (default 0: the lateral error is corrected
+            through the heading target, below).
+        heading_gain_radpm, integral_gain_heading_radpms: heading target offset -(k_p e_lat_filtered +
+            k_i int e_lat), rad per m and per m s: cross-track correction with integral action, so that a
+            steering bias or a side slope leaves no steady lateral error (docs/controller.md).
+        lateral_filter_s: time constant of the low-pass on the lateral error for k_p, s.
+        heading_error_max_m: the lateral error is clipped to +-this for k_p (large offsets are the MPC's
+            own position cost's business; a larger heading offset there spun the wheels).
+        integral_min_speed_mps: the integrators hold while the reference is slower than this.
+        integral_limit_m, integral_limit_rad: clamps of the target shift and the heading offset.
+        integral_freeze_m: the integrators hold while the error is beyond this (start-up, stops).
     """
 
     name: str = "no1"
@@ -76,10 +116,38 @@ class ControllerConfig:
     idle_block_weight: float = 1.0
     slip_weight: float = 30.0
     slip_scale_mps: float = 0.02
-    slip_deadband_mps: float = 0.02
+    slip_deadband_mps: float = 0.06
     traction_factor: float | None = 0.8
     stale_repeats: int = 0
     stale_speed_mps: float = 0.05
+    du_weight: float = 1.0
+    du_scale_nm: float = 0.05
+    guess_substeps: int = 4
+    first_stage_newton: int = 3
+    line_search: bool = True
+    merit_gap_weight: float = 1.0
+    merit_multiplier_factor: float = 1.5
+    merit_gap_tol: float = 1.0
+    armijo_eta: float = 1e-4
+    max_backtracks: int = 3
+    diverge_pos_m: float = 1.0
+    diverge_speed_mps: float = 5.0
+    diverge_slip_mps: float = 0.5
+    cost_growth_factor: float = 100.0
+    cost_growth_cycles: int = 3
+    reinit_on_divergence: bool = True
+    integral_gain_along_1ps: float = 0.0
+    integral_grade_radpms: float = 6.0
+    integral_grade_limit_rad: float = 0.5
+    integral_gain_lateral_1ps: float = 0.0
+    integral_gain_heading_radpms: float = 0.04
+    heading_gain_radpm: float = 0.3
+    heading_error_max_m: float = 0.1
+    lateral_filter_s: float = 0.5
+    integral_min_speed_mps: float = 0.1
+    integral_limit_m: float = 0.3
+    integral_limit_rad: float = 0.05
+    integral_freeze_m: float = 0.3
 
     def validate(self) -> None:
         """Raise ValueError on an inconsistent configuration."""

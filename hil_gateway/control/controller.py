@@ -95,6 +95,7 @@ class ControllerStats:
     resets: int = 0
     last_status: str = ""
     statuses: dict = field(default_factory=dict)
+    safeguard: dict = field(default_factory=dict)
 
 
 class EventMpcController:
@@ -145,6 +146,22 @@ class EventMpcController:
         self._repeats = 0  # consecutive cycles with a bit-identical state
         self._progress: Progress | None = None  # where the robot was at the last good state
         self._aligned = False  # the law has been aligned with a measured state (reset)
+        self._integral_m = (0.0, 0.0)  # integrated path-frame error [along, lateral], m s
+        k = (
+            config.integral_gain_along_1ps,
+            config.integral_gain_lateral_1ps,
+            config.integral_gain_heading_radpms,
+        )
+        self._integral_on = max(*k, config.heading_gain_radpm, config.integral_grade_radpms) > 0.0
+        lim_lat = config.integral_limit_m / k[1] if k[1] > 0.0 else math.inf
+        if k[2] > 0.0:
+            lim_lat = min(lim_lat, config.integral_limit_rad / k[2])
+        lim_al = config.integral_limit_m / k[0] if k[0] > 0.0 else math.inf
+        if config.integral_grade_radpms > 0.0:
+            lim_al = min(lim_al, config.integral_grade_limit_rad / config.integral_grade_radpms)
+        self._integral_lim = (lim_al, lim_lat)
+        self._lat_filt = 0.0  # low-passed lateral error, m
+        self._t = 0.0
 
     # ---- reference ------------------------------------------------------------------------------
     @property
@@ -235,6 +252,8 @@ class EventMpcController:
 
     def _align(self, t_s: float, x: np.ndarray) -> None:
         self._U = self._X = None
+        self._integral_m = (0.0, 0.0)  # a resume starts the integral action afresh
+        self._lat_filt = 0.0
         self._fallback_run = 0
         self._repeats = 0
         self._last_x = None
@@ -281,10 +300,91 @@ class EventMpcController:
         self.stats.stop_overruns = self.ref.overruns
         return st
 
-    def _initial_guess(self, x0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        u0 = np.zeros((self.cfg.nc_steps, N_U))
+    def _initial_guess(
+        self, x0: np.ndarray, p: np.ndarray, u_hold: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Cold-start guess: ``u_hold`` (default zero torque, clipped to the bounds) held over the horizon
+        and the states of its rollout from x0."""
+        u = np.zeros(N_U) if u_hold is None else np.asarray(u_hold, float)
+        u0 = np.tile(np.clip(u, self.cfg.u_min_nm, self.cfg.u_max_nm), (self.cfg.nc_steps, 1))
         X = self.model.rollout(x0, u0, p)
         return u0, X
+
+    def _integral_reference(self, x: np.ndarray, x_ref: np.ndarray) -> np.ndarray:
+        """The MPC's target: x_ref corrected by the integral action (offset-free tracking).
+
+        The path-frame error of the measured pose, e = [along, lateral] (m), is integrated while it is
+        below ``integral_freeze_m``, the reference moves and the previous cycle was not a fallback. The
+        target poses over the whole horizon move by -k_along int e_along along the path (slope, friction
+        change, drive lag), and the target heading by -(k_p e_lat,filtered + k_i int e_lat) (steering bias,
+        side slope): a cross-track correction with integral action, since with the steering set by the
+        reference the lateral position is corrected only through the heading. A constant disturbance
+        then leaves no steady position error (docs/controller.md "Offset-free tracking").
+        """
+        cfg = self.cfg
+        if not self._integral_on:
+            return x_ref
+        c, s = math.cos(x_ref[0, 2]), math.sin(x_ref[0, 2])
+        ex, ey = float(x[0] - x_ref[0, 0]), float(x[1] - x_ref[0, 1])
+        e_al, e_lat = c * ex + s * ey, -s * ex + c * ey
+        lim_al, lim_lat = self._integral_lim
+        moving = float(self.law.v_at(self._t)) > cfg.integral_min_speed_mps
+        if max(abs(e_al), abs(e_lat)) < cfg.integral_freeze_m and self._fallback_run == 0 and moving:
+            i_al = min(max(self._integral_m[0] + cfg.dt_s * e_al, -lim_al), lim_al)
+            i_lat = min(max(self._integral_m[1] + cfg.dt_s * e_lat, -lim_lat), lim_lat)
+            self._integral_m = (i_al, i_lat)
+        a = min(1.0, cfg.dt_s / max(cfg.lateral_filter_s, 1e-9))
+        e_lat_c = min(max(e_lat, -cfg.heading_error_max_m), cfg.heading_error_max_m)
+        self._lat_filt += a * (e_lat_c - self._lat_filt)
+        sh_al = -cfg.integral_gain_along_1ps * self._integral_m[0]
+        sh_lat = -cfg.integral_gain_lateral_1ps * self._integral_m[1]
+        dpsi = (
+            cfg.heading_gain_radpm * self._lat_filt + cfg.integral_gain_heading_radpms * self._integral_m[1]
+        )
+        out = x_ref.copy()
+        if sh_al != 0.0 or sh_lat != 0.0:
+            cs, sn = np.cos(x_ref[:, 2]), np.sin(x_ref[:, 2])
+            out[:, 0] += cs * sh_al - sn * sh_lat
+            out[:, 1] += sn * sh_al + cs * sh_lat
+        out[:, 2] -= min(max(dpsi, -cfg.integral_limit_rad), cfg.integral_limit_rad)
+        return out
+
+    def _grade_estimate(self) -> float:
+        """Equivalent grade of the longitudinal disturbance, rad: -k_g int e_along, clamped (a robot that
+        lags behind (e_along < 0) is held back by a load the model does not see: a slope, rolling
+        resistance, a drive's torque error); the prediction model applies it as its grade parameter."""
+        g = -self.cfg.integral_grade_radpms * self._integral_m[0]
+        return min(max(g, -self.cfg.integral_grade_limit_rad), self.cfg.integral_grade_limit_rad)
+
+    def _count(self, counts: dict) -> None:
+        for k, v in counts.items():
+            self.stats.safeguard[k] = self.stats.safeguard.get(k, 0) + v
+
+    def _solve(self, data: StageData) -> SolveResult:
+        """RTI (or IPOPT) from the warm start; a diverging plan re-initialises once from a safe guess (the
+        last applied torque held, rolled out from the measured state) with the start-up iterations."""
+        first = self._U is None
+        if first:
+            Ubar, Xbar = self._initial_guess(data.x0, data.p)
+            self.solver.reset()
+        else:
+            Ubar, Xbar = self._U, self._X
+        iters = self.cfg.startup_iterations if first else self.cfg.rti_iterations
+        res = self.solver.solve(data, Ubar, Xbar, iterations=iters)
+        self._count(res.info.get("safeguard", {}))
+        if not res.ok and res.status.startswith("diverging plan") and self.cfg.reinit_on_divergence:
+            self._count({"reinit": 1})
+            self.solver.reset()
+            Ubar, Xbar = self._initial_guess(data.x0, data.p, self._last_u if not first else None)
+            res2 = self.solver.solve(data, Ubar, Xbar, iterations=self.cfg.startup_iterations)
+            self._count(res2.info.get("safeguard", {}))
+            if res2.ok:
+                res2.status = f"ok (re-initialised after {res.status})"
+                return res2
+            self._count({"reinit_failed": 1})
+            res2.status = f"{res.status}; re-initialisation failed: {res2.status}"
+            return res2
+        return res
 
     def step(
         self,
@@ -324,15 +424,16 @@ class EventMpcController:
             x_use[2] = x_ref[0, 2] + wrap_angle(x_use[2] - x_ref[0, 2])
         res: SolveResult | None = None
         if x_use is not None:
-            first = self._U is None
-            if first:
-                Ubar, Xbar = self._initial_guess(x_use, p)
-            else:
-                Ubar, Xbar = self._U, self._X
-            data = StageData(x0=x_use, x_ref=x_ref, p=p, n_eff=n_eff)
-            iters = self.cfg.startup_iterations if first else self.cfg.rti_iterations
+            u_prev = self._last_u if self.stats.cycles > 1 else None  # the torque applied last cycle
+            self._t = t_s
+            x_target = self._integral_reference(x_use, x_ref)
+            p_mpc = p
+            if self.cfg.integral_grade_radpms > 0.0:  # the along-track integral as a longitudinal load
+                p_mpc = p.copy()
+                p_mpc[:, 5] = self._grade_estimate()
+            data = StageData(x0=x_use, x_ref=x_target, p=p_mpc, n_eff=n_eff, u_prev=u_prev)
             try:
-                res = self.solver.solve(data, Ubar, Xbar, iterations=iters)
+                res = self._solve(data)
                 ok, status, iterations = res.ok, res.status, res.iterations
             except Exception as e:  # the control loop must get a command whatever happens
                 res, ok, status = None, False, f"solver exception: {type(e).__name__}: {e}"
