@@ -20,6 +20,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--event-figure-only", action="store_true", help="only the Test 4 event-trigger figure"
     )
     parser.add_argument("--no-event-figure", action="store_true", help="skip the Test 4 event-trigger figure")
+    parser.add_argument(
+        "--no-cycle", action="store_true", help="skip the gateway cycle benchmark (a recorded demo replayed)"
+    )
+    parser.add_argument(
+        "--cycle-duration-s", type=float, default=12.0, help="mission time of the recorded demo, s (12)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,6 +94,20 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"Test 4 CPU per cycle: event-based {event['cpu_ms_mean']:.3f} ms, time-varying full horizon "
             f"{full['cpu_ms_mean']:.3f} ms, saving {out['event_trigger_test4']['cpu_saving_percent']:.1f} %"
+        )
+
+    if not args.no_cycle and not args.event_figure_only:
+        from hil_gateway.hil.cycle_bench import gateway_cycle_benchmark
+
+        print(f"\ngateway cycle: a {args.cycle_duration_s:g} s lockstep demo of {scenario.name} replayed ...")
+        cyc = gateway_cycle_benchmark(scenario.name, args.cycle_duration_s)
+        out["cycle"] = cyc
+        print(
+            f"gateway cycle ({cyc['controller']}, {cyc['cycles']} cycles, "
+            f"{cyc['feedback_frames_per_cycle']:.0f} feedback frames each): "
+            f"median {cyc['cycle_ms_median']:.2f} ms, p99 {cyc['cycle_ms_p99']:.2f} ms, "
+            f"max {cyc['cycle_ms_max']:.2f} ms; controller step median {cyc['solve_ms_median']:.2f} ms, "
+            f"the rest median {cyc['other_ms_median']:.2f} ms"
         )
 
     args.out.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ L_j minus its length at the nominal pose. ``leg_ik`` is closed form; ``leg_fk`` 
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -78,10 +79,12 @@ class LegGeometry:
         if self.outward_sign not in (1.0, -1.0):
             raise LegKinematicsError("LegGeometry: outward_sign must be +1 or -1")
 
-    @property
+    @functools.cached_property
     def nominal_lengths_m(self) -> np.ndarray:
-        """Cylinder lengths (6,) at the nominal pose, m."""
-        return _lengths(_pose_vector(LegPose(), self), self)
+        """Cylinder lengths (6,) at the nominal pose, m (computed once; read-only)."""
+        lengths = _lengths(_pose_vector(LegPose(), self), self)
+        lengths.setflags(write=False)
+        return lengths
 
     @classmethod
     def from_params(cls, params: RobotParams, wheel_index: int) -> LegGeometry:

@@ -106,6 +106,7 @@ class CanMonitor:
     _frames: dict[str, deque] = field(default_factory=dict)  # stream -> cycle clock of its newest frames
     _syncs: deque = field(default_factory=lambda: deque(maxlen=MAX_WINDOW))
     _now_causes: set[str] = field(default_factory=set)
+    _last_duplicate_s: dict[str, float] = field(default_factory=dict)  # stream -> newest period with 2+
 
     def start_period(self, now_s: float) -> None:
         """A new control period begins (``now_s``: its cycle clock, s; its SYNC follows): per-period counts
@@ -126,6 +127,7 @@ class CanMonitor:
             self._frames.setdefault(stream, deque(maxlen=MAX_WINDOW)).append(now_s)
             if self._period[stream] >= 2:
                 self.duplicates[stream] += 1
+                self._last_duplicate_s[stream] = now_s
                 if self._period[stream] == 2:  # the first duplicate of this period
                     self.events.append((now_s, "duplicate_producer", stream))
         elif kind == "nmt":
@@ -151,8 +153,10 @@ class CanMonitor:
         """The safe-stop causes now (only kinds whose reaction is safe_stop)."""
         out = set(self._now_causes)
         if self.config.duplicate_producer == "safe_stop":
-            for stream in self._frames:
-                if self.excess(stream, now_s) >= self.config.duplicate_limit:
+            # a stream with at most one frame per period within the window has no excess (limit >= 1)
+            t0 = now_s - self.config.duplicate_window_s
+            for stream, t_dup in self._last_duplicate_s.items():
+                if t_dup > t0 and self.excess(stream, now_s) >= self.config.duplicate_limit:
                     out.add(f"can:duplicate_producer:{stream}")
         return sorted(out)
 
@@ -160,7 +164,13 @@ class CanMonitor:
         """Frames of ``stream`` beyond the SYNCs sent, within the last ``duplicate_window_s`` and from the
         period of the stream's oldest frame in it on (periods it did not answer give no credit)."""
         t0 = now_s - self.config.duplicate_window_s
-        frames = [t for t in self._frames.get(stream, ()) if t > t0]
+        frames = self._frames.get(stream)
+        if not frames:
+            return 0
+        while frames and frames[0] <= t0:  # older than the window: never counted again
+            frames.popleft()
+        while self._syncs and self._syncs[0] <= t0 - 1e-9:  # only SYNCs from the oldest frame on count
+            self._syncs.popleft()
         if not frames:
             return 0
         syncs = sum(1 for t in self._syncs if t >= frames[0] - 1e-9)

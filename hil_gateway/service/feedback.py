@@ -132,6 +132,7 @@ class Feedback:
         self.expected: set[str] = set()
         self.cyl_pos_m = np.full((4, 6), np.nan)
         self.leg_poses: list[LegPose | None] = [None] * 4
+        self._fk_input_m = np.full((4, 6), np.nan)  # the positions each leg's pose was computed from, m
         self.gnss_clock = GnssClock(latency_floor_s=ins_latency_s)
         self.errors: Counter = Counter()
 
@@ -229,9 +230,12 @@ class Feedback:
         """Forward kinematics of each leg whose six cylinder positions are known -> the estimator."""
         for i, geom in enumerate(self.geoms):
             pos = self.cyl_pos_m[i]
+            if self.leg_poses[i] is not None and np.array_equal(pos, self._fk_input_m[i]):
+                continue  # the same six positions as last time: the same pose
             if np.all(np.isfinite(pos)):
                 try:
                     self.leg_poses[i] = leg_fk(pos, geom, guess=self.leg_poses[i])
+                    self._fk_input_m[i] = pos.copy()
                 except Exception:  # noqa: BLE001 - FK not converging must not stop the loop
                     self.errors["leg_fk"] += 1
         if all(p is not None for p in self.leg_poses):

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -246,11 +247,13 @@ def replay(
     period_s: float,
     progress: Any = None,
     perception: Any = None,
+    cycle_s: list[float] | None = None,
 ) -> dict[str, SignalDiff]:
     """Run ``gateway.cycle`` once per recorded cycle and compare its commands with the recorded ones.
 
     ``perception``: the ``ReplayPerception`` the gateway was built with (its recorded obstacle events are
-    queued at their cycle), or None.
+    queued at their cycle), or None. ``cycle_s``: gets the wall time of each ``gateway.cycle`` call, s (the
+    gateway's whole cycle: frames in, estimate, trigger, MPC, frames out, status).
     """
     diffs: dict[str, SignalDiff] = {}
     t0 = cycles[0].t_s if cycles else 0.0
@@ -263,7 +266,10 @@ def replay(
         # the scheduler's clock: k * period (lockstep); realtime: the deadline grid the recorded SYNC
         # was sent on (a SYNC goes out right after its deadline; skipped periods advance the grid)
         t_s = k * period_s if lockstep else round((cyc.t_s - t0) / period_s) * period_s
+        t_start = time.perf_counter()
         gateway.cycle(CycleTick(k, t_s, 0.0))
+        if cycle_s is not None:
+            cycle_s.append(time.perf_counter() - t_start)
         replayed: dict[str, float | str] = {}
         for bus_name, msg in buses.sent:
             d = codec.decode(msg, bus_name)
