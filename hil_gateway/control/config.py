@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 SOLVERS = ("rti", "ipopt")
@@ -40,6 +41,10 @@ class ControllerConfig:
             slip regulator): a quadratic penalty on the whole measured slip velocity, a difference of
             two sensors (INS velocity, encoder wheel speed), made the CAN loop a limit cycle. 0.06 m/s:
             3 sigma of the INS velocity noise (0.02 m/s RMS, 2 sigma at 0.03), docs/controller.md.
+        slip_deadband_ratio, slip_deadband_min_mps: at low speed the band narrows to ratio x the robot's
+            measured speed, not below the minimum (``slip_band_mps``): the tire force follows the slip
+            ratio, and 0.06 m/s at 0.4 m/s is already 15 % (past the dry-asphalt peak of the Burckhardt
+            curve); 0.04 reaches the full band at 1.5 m/s, 0.02 m/s is 1 sigma of the velocity noise.
         traction_factor: the motor torque is further bounded to this fraction of the torque that
             reaches the tire's peak friction with a quarter of the weight per wheel (controller.
             traction_torque_limit_nm); None: the eq 15 bounds only. With U = [-10, 10] N m the wheels
@@ -86,6 +91,10 @@ class ControllerConfig:
         heading_error_max_m: the lateral error is clipped to +-this for k_p (large offsets are the MPC's
             own position cost's business; a larger heading offset there spun the wheels).
         integral_min_speed_mps: the integrators hold while the reference is slower than this.
+        heading_fade_speed_mps: the heading target offset is scaled by v_ref / this below it (0 at rest): a
+            lateral error is corrected through the heading only while the robot drives; at a standstill
+            the offset would only yaw the robot in place by torque vectoring (torque building up at the end
+            of the path and a wheel slipping at a start from rest).
         integral_limit_m, integral_limit_rad: clamps of the target shift and the heading offset.
         integral_freeze_m: the integrators hold while the error is beyond this (start-up, stops).
     """
@@ -117,6 +126,8 @@ class ControllerConfig:
     slip_weight: float = 30.0
     slip_scale_mps: float = 0.02
     slip_deadband_mps: float = 0.06
+    slip_deadband_ratio: float = 0.04
+    slip_deadband_min_mps: float = 0.02
     traction_factor: float | None = 0.8
     stale_repeats: int = 0
     stale_speed_mps: float = 0.05
@@ -145,9 +156,15 @@ class ControllerConfig:
     heading_error_max_m: float = 0.1
     lateral_filter_s: float = 0.5
     integral_min_speed_mps: float = 0.1
+    heading_fade_speed_mps: float = 0.3
     integral_limit_m: float = 0.3
     integral_limit_rad: float = 0.05
     integral_freeze_m: float = 0.3
+
+    def slip_band_mps(self, speed_mps: float) -> float:
+        """The slip dead band at the robot's speed, m/s: ratio x |speed| within [min, slip_deadband_mps]."""
+        band = self.slip_deadband_ratio * abs(float(speed_mps)) if math.isfinite(speed_mps) else 0.0
+        return min(max(band, self.slip_deadband_min_mps), self.slip_deadband_mps)
 
     def validate(self) -> None:
         """Raise ValueError on an inconsistent configuration."""
@@ -167,6 +184,10 @@ class ControllerConfig:
             raise ValueError("traction_factor must be in (0, 1] or None")
         if self.slip_deadband_mps < 0.0 or self.stale_repeats < 0:
             raise ValueError("slip_deadband_mps and stale_repeats must be >= 0")
+        if self.slip_deadband_ratio < 0.0 or not 0.0 <= self.slip_deadband_min_mps <= self.slip_deadband_mps:
+            raise ValueError(
+                "need slip_deadband_ratio >= 0 and 0 <= slip_deadband_min_mps <= slip_deadband_mps"
+            )
         if not 1 <= self.min_horizon_steps <= self.np_steps:
             raise ValueError("min_horizon_steps must be in [1, Np]")
 

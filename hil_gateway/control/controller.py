@@ -328,7 +328,8 @@ class EventMpcController:
         ex, ey = float(x[0] - x_ref[0, 0]), float(x[1] - x_ref[0, 1])
         e_al, e_lat = c * ex + s * ey, -s * ex + c * ey
         lim_al, lim_lat = self._integral_lim
-        moving = float(self.law.v_at(self._t)) > cfg.integral_min_speed_mps
+        v_ref = float(self.law.v_at(self._t))
+        moving = v_ref > cfg.integral_min_speed_mps
         if max(abs(e_al), abs(e_lat)) < cfg.integral_freeze_m and self._fallback_run == 0 and moving:
             i_al = min(max(self._integral_m[0] + cfg.dt_s * e_al, -lim_al), lim_al)
             i_lat = min(max(self._integral_m[1] + cfg.dt_s * e_lat, -lim_lat), lim_lat)
@@ -340,7 +341,7 @@ class EventMpcController:
         sh_lat = -cfg.integral_gain_lateral_1ps * self._integral_m[1]
         dpsi = (
             cfg.heading_gain_radpm * self._lat_filt + cfg.integral_gain_heading_radpms * self._integral_m[1]
-        )
+        ) * min(1.0, max(v_ref, 0.0) / max(cfg.heading_fade_speed_mps, 1e-9))
         out = x_ref.copy()
         if sh_al != 0.0 or sh_lat != 0.0:
             cs, sn = np.cos(x_ref[:, 2]), np.sin(x_ref[:, 2])
@@ -431,7 +432,10 @@ class EventMpcController:
             if self.cfg.integral_grade_radpms > 0.0:  # the along-track integral as a longitudinal load
                 p_mpc = p.copy()
                 p_mpc[:, 5] = self._grade_estimate()
-            data = StageData(x0=x_use, x_ref=x_target, p=p_mpc, n_eff=n_eff, u_prev=u_prev)
+            band = self.cfg.slip_band_mps(math.hypot(x_use[3], x_use[4]))
+            data = StageData(
+                x0=x_use, x_ref=x_target, p=p_mpc, n_eff=n_eff, u_prev=u_prev, slip_band_mps=band
+            )
             try:
                 res = self._solve(data)
                 ok, status, iterations = res.ok, res.status, res.iterations

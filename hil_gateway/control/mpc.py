@@ -70,6 +70,8 @@ class StageData:
         n_eff: horizon length after the cut, steps.
         u_prev: (4,) torque applied in the previous cycle, N m (input-rate penalty); None: no penalty on
             the first input's change.
+        slip_band_mps: the slip dead band of this problem, m/s (``ControllerConfig.slip_band_mps`` of the
+            robot's speed); None: ``slip_deadband_mps``.
     """
 
     x0: np.ndarray
@@ -77,6 +79,11 @@ class StageData:
     p: np.ndarray
     n_eff: int
     u_prev: np.ndarray | None = None
+    slip_band_mps: float | None = None
+
+    def band_mps(self, cfg: ControllerConfig) -> float:
+        """The slip dead band to use, m/s."""
+        return cfg.slip_deadband_mps if self.slip_band_mps is None else float(self.slip_band_mps)
 
 
 @dataclass
@@ -648,7 +655,7 @@ class RtiSolver:
             data.x_ref[1:].T,
             Wq,
             Ws,
-            self.cfg.slip_deadband_mps,
+            data.band_mps(self.cfg),
             Mu,
         )
         m = m.ravel()
@@ -708,7 +715,7 @@ class RtiSolver:
         Xlin[0] = data.x0
         Wq, Ws = self._weights(ne)
         Ro, Go, Xu, Mu, M0 = self.fns.lin.call(
-            Xlin.T, Ubar[idx].T, data.p.T, data.x_ref[1:].T, Wq, Ws, cfg.slip_deadband_mps, float(tail), ne
+            Xlin.T, Ubar[idx].T, data.p.T, data.x_ref[1:].T, Wq, Ws, data.band_mps(cfg), float(tail), ne
         )
         Xlin = Xu.T.copy()
         Xz = np.vstack([Xlin[:1], Ro[N_ROWS : N_ROWS + N_X, :].T])  # X + g (dU = 0)
@@ -852,6 +859,7 @@ class IpoptSolver:
         uprev = ca.MX.sym("uprev", N_U)
         wdu0 = ca.MX.sym("wdu0")  # rate weight of the first block (0 without a previous command)
         wdu = ca.MX.sym("wdu", nc - 1)  # rate weights between active blocks
+        band = ca.MX.sym("band")  # slip dead band, m/s
         Ustage = Us[:, list(idx)]
         Rmap = model.residual.map(N)
         gaps = Rmap(Xs[:, 1:], Xs[:, :N], Ustage, P)
@@ -873,11 +881,13 @@ class IpoptSolver:
                 xi, yi = sx * half_l, sy * 0.5 * P[4, :]
                 cd, sd = ca.cos(P[i, :]), ca.sin(P[i, :])
                 v_wx = cd * (Xk[3, :] - yi * Xk[5, :]) + sd * (Xk[4, :] + xi * Xk[5, :])
-                excess = ca.fmax(ca.fabs(rw * Xk[6 + i, :] - v_wx) - cfg.slip_deadband_mps, 0.0)
+                excess = ca.fmax(ca.fabs(rw * Xk[6 + i, :] - v_wx) - band, 0.0)
                 J = J + w_slip * ca.sum2(active * excess**2)
         g = ca.vertcat(ca.vec(Xs[:, 0] - x0), ca.vec(gaps))
         w = ca.vertcat(ca.vec(Xs), ca.vec(Us))
-        pvec = ca.vertcat(x0, ca.vec(xref), ca.vec(P), ca.vec(wq), wr, widle, ca.vec(ubar), uprev, wdu0, wdu)
+        pvec = ca.vertcat(
+            x0, ca.vec(xref), ca.vec(P), ca.vec(wq), wr, widle, ca.vec(ubar), uprev, wdu0, wdu, band
+        )
         opts = {
             "ipopt.print_level": 0,
             "print_time": False,
@@ -930,6 +940,7 @@ class IpoptSolver:
                 uprev,
                 [wdu0],
                 wdu,
+                [data.band_mps(cfg)],
             ]
         )
         X0 = Xbar.copy()
