@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 from hil_gateway.can.cia402 import FAULT_STATES, Cia402State, Controlword, NmtState, state_from_statusword
 
@@ -74,6 +75,13 @@ class Cia402Master:
     def for_nodes(cls, nodes: Iterable[tuple[str, int]], nmt_retry_s: float = 0.5) -> Cia402Master:
         """Master for the given (name, node_id) pairs."""
         return cls({n: NodeTrack(n, i) for n, i in nodes}, nmt_retry_s=nmt_retry_s)
+
+    @classmethod
+    def for_robot(cls, codec: Any) -> Cia402Master:
+        """Master for the robot's 28 nodes: drive1..4 and leg<g>.cyl<c>, node ids from ``codec``."""
+        nodes = [(f"drive{w}", codec.drive_node(w)) for w in range(1, 5)]
+        nodes += [(f"leg{g}.cyl{c}", codec.cylinder_node(g, c)) for g in range(1, 5) for c in range(1, 7)]
+        return cls.for_nodes(nodes)
 
     def on_statusword(self, name: str, statusword: int) -> None:
         """A statusword of node ``name``; within one period the worst one reported is kept (module doc)."""

@@ -115,6 +115,16 @@ class CommandSender:
             self.cyl_target_m = cyl_pos_m.copy()
 
     # ---- frames -----------------------------------------------------------------------------------
+    def send_sync(self, now_s: float) -> None:
+        """NMT 'start' (broadcast, rate-limited by the master) while nodes are not operational, then SYNC
+        on each bus that carries one."""
+        buses = self.can_cfg.sync_buses()
+        if self.master.nmt_start_due(now_s):
+            for b in buses:
+                self.buses.send(b, self.codec.encode_nmt("start", 0))
+        for b in buses:
+            self.buses.send(b, self.codec.encode_sync())
+
     def send(
         self, torque_nm: np.ndarray, status_mode: str, status_fields: tuple[int, str, float, bool]
     ) -> None:

@@ -25,6 +25,7 @@ from hil_gateway.model.stewart import LegGeometry, LegPose, leg_fk
 from hil_gateway.service.can_monitor import CanMonitor
 from hil_gateway.service.cia402_master import Cia402Master
 from hil_gateway.service.record import CycleState
+from hil_gateway.service.supervisor import MotionObservation, Observation
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 
 QUIET_S = 0.05  # lockstep start-up: the plant has answered when the bus is quiet this long, s
@@ -135,6 +136,37 @@ class Feedback:
         self.gnss_clock = GnssClock(latency_floor_s=ins_latency_s)
         self.errors: Counter = Counter()
 
+    @classmethod
+    def for_service(
+        cls,
+        codec: Any,
+        master: Cia402Master,
+        estimator: StateEstimator,
+        geoms: list[LegGeometry],
+        cfg: Any,
+        ins_every_cycle: bool,
+    ) -> Feedback:
+        """Feedback with the ``[service]`` settings ``cfg`` (stream timeouts, INS latency, CAN monitor)."""
+        monitor = CanMonitor(cfg.can_monitor)
+        return cls(codec, master, estimator, geoms, cfg.timeouts, ins_every_cycle, cfg.ins_latency_s, monitor)
+
+    def observation(
+        self, now_s: float, perception_ok: bool, perception_needed: bool, motion: MotionObservation | None
+    ) -> Observation:
+        """What the supervisor sees at ``now_s``: stream ages, the nodes' states, the bus monitor's causes,
+        with the perception and motion observations given."""
+        return Observation(
+            now_s=now_s,
+            stream_age_s=self.ages(now_s),
+            stream_timeout_s=self.stream_timeout_s,
+            all_enabled=self.master.all_enabled,
+            faulted_nodes=self.master.faulted,
+            perception_ok=perception_ok,
+            perception_needed=perception_needed,
+            motion=motion,
+            bus_causes=self.monitor.causes(now_s),
+        )
+
     @property
     def emcy(self) -> deque:
         """(cycle clock s, device, error code) of the newest EMCY frames (can_monitor.EMCY_KEPT)."""
@@ -150,6 +182,12 @@ class Feedback:
         """A control period begins (``now_s``: its cycle clock, s; before its SYNC): the monitor's
         per-period counts restart."""
         self.monitor.start_period(now_s)
+
+    def apply_pending(self, buses: BusSet, now_s: float) -> None:
+        """Apply every frame already received (lockstep, before a SYNC: late answers to the previous one,
+        so they are never taken for answers to the next; that would leave the gateway a period behind)."""
+        while (item := buses.recv(timeout_s=0.0)) is not None:
+            self.apply(*item, now_s)
 
     def collect(self, buses: BusSet, state: CycleState, now_s: float, lockstep: bool, wait_s: float) -> None:
         """Read frames until every expected stream answered this SYNC or ``wait_s`` passed.

@@ -2,11 +2,12 @@
 
 One ``cycle`` per control period, each step a separate method:
 
-1. ``send_sync``      NMT start while a node is not operational, then one SYNC per physical bus.
+1. ``send_sync``      NMT start while a node is not operational, then one SYNC per physical bus
+                      (service.commands).
 2. ``collect``        read the frames that answer the SYNC (lockstep: until every fresh stream answered).
 3. ``apply_frame``    decoded frames -> CiA 402 master, estimator, stream ages (service.feedback).
-4. ``poll_zenoh``     obstacle events, perception liveliness, resume/stop commands.
-5. ``supervise``      safe-stop rules -> mode.
+4. ``poll_zenoh``     obstacle events, perception liveliness, resume/stop commands (service.intake).
+5. ``supervise``      safe-stop rules -> mode (service.supervisor, observation from service.feedback).
 6. ``decide``         running: EventMpcController.step at the mission time; otherwise a controlled stop
                       (service.mission).
 7. ``send_commands``  torque RPDOs (controlword from the master), cylinder RPDOs (leg_ik of the planned
@@ -21,39 +22,27 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterable, Sequence
-from typing import Any, Protocol
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import can
 import numpy as np
 
 from hil_gateway.can.buses import BusSet
-from hil_gateway.control.types import ControlCommand, LegState
+from hil_gateway.control.types import ControlCommand
 from hil_gateway.model.stewart import leg_geometries
 from hil_gateway.perception.obstacles import ObstacleTable
 from hil_gateway.perception.zenoh_link import GatewayZenoh
-from hil_gateway.service.can_monitor import CanMonitor
 from hil_gateway.service.cia402_master import Cia402Master
 from hil_gateway.service.commands import CommandSender, status_frame_fields
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.feedback import Feedback, make_estimator
-from hil_gateway.service.intake import ZenohIntake, perception_needed
-from hil_gateway.service.mission import MissionClock, ShutdownRamp, at_rest, brake_torque, motion_observation
+from hil_gateway.service.intake import ZenohIntake, default_perception_clock, perception_needed
+from hil_gateway.service.mission import Controller, MissionClock, ShutdownRamp, stop_torque
 from hil_gateway.service.record import CycleHook, CycleRecord, CycleState
 from hil_gateway.service.scheduler import CycleTick
-from hil_gateway.service.status import status_message, status_mode
-from hil_gateway.service.supervisor import Mode, Observation, Supervisor
-from hil_gateway.world.obstacles import ObstacleEvent
-
-
-class Controller(Protocol):
-    def step(
-        self,
-        t_s: float,
-        x: np.ndarray,
-        obstacles: Sequence[ObstacleEvent] = (),
-        legs: LegState | None = None,
-    ) -> ControlCommand: ...
+from hil_gateway.service.status import gateway_status, handling_errors, status_mode
+from hil_gateway.service.supervisor import Mode, Supervisor
 
 
 class Gateway:
@@ -93,44 +82,29 @@ class Gateway:
         self.pump = pump or (lambda: None)
         self.period_s = float(can_cfg.control_period_s)
         self.lockstep = cfg.clock == "lockstep"
-        if perception_clock is None:
-            perception_clock = (lambda tick: tick.t_s) if self.lockstep else (lambda tick: time.time())
-        self.perception_clock = perception_clock
+        self.perception_clock = perception_clock or default_perception_clock(self.lockstep)
         d0 = float(params.track_nominal_m)
         self.wheel_radius_m = float(params.wheel_radius_m)
         self.estimator = make_estimator(scenario, d0, cfg.estimator, cfg.ins_position_std_m)
-        nodes = [(f"drive{w}", codec.drive_node(w)) for w in range(1, 5)]
-        nodes += [(f"leg{g}.cyl{c}", codec.cylinder_node(g, c)) for g in range(1, 5) for c in range(1, 7)]
-        self.master = Cia402Master.for_nodes(nodes)
+        self.master = Cia402Master.for_robot(codec)
         self.supervisor = Supervisor(cfg.supervisor)
         self.obstacles = ObstacleTable(cfg.perception)
-        self.intake = ZenohIntake(self.obstacles, zenoh_link, perception_clock)
+        self.intake = ZenohIntake(self.obstacles, zenoh_link, self.perception_clock)
         geoms = leg_geometries(params)
         ins_every_cycle = can_cfg.ins.inspvacmp_rate_hz * self.period_s >= 0.999
-        self.feedback = Feedback(
-            codec,
-            self.master,
-            self.estimator,
-            geoms,
-            cfg.timeouts,
-            ins_every_cycle,
-            cfg.ins_latency_s,
-            CanMonitor(cfg.can_monitor),
-        )
+        self.feedback = Feedback.for_service(codec, self.master, self.estimator, geoms, cfg, ins_every_cycle)
         self.commands = CommandSender(codec, can_cfg, self.master, buses, geoms, d0)
         self.mission = MissionClock(self.period_s, controller, scenario.path)
         self.ramp = ShutdownRamp(cfg.shutdown_brake_max_s)
         self.shutdown_requested = False  # set by SIGINT/SIGTERM handlers (or a caller)
         self.resume_requested = False  # set by the SIGUSR1 handler; applied at the next cycle
         self.last_command: ControlCommand | None = None
-        self.consecutive_fallbacks = 0  # controller steps in a row without a valid plan
-        self._now_s = 0.0
-        self._cycles = 0
-        self._tick = CycleTick(0, 0.0, 0.0)
-        self._last_torque_nm = np.zeros(4)
+        self.now_s = 0.0  # the cycle clock of the current (latest) cycle, s
+        self.cycles = 0  # cycles run
+        self.last_tick = CycleTick(0, 0.0, 0.0)
         self._last_status_s = -math.inf
         self._hooks: list[CycleHook] = list(hooks)
-        self._record: CycleRecord | None = None
+        self.last_record: CycleRecord | None = None  # the latest cycle's record
 
     def add_hook(self, hook: CycleHook) -> None:
         """Call ``hook(record)`` after every cycle (after the hooks given before)."""
@@ -138,18 +112,10 @@ class Gateway:
 
     # ---- 1. SYNC ----------------------------------------------------------------------------------
     def send_sync(self, now_s: float) -> None:
-        """NMT 'start' (broadcast, rate-limited) while nodes are not operational, then SYNC on each bus."""
-        buses = self.can_cfg.sync_buses()
-        if self.lockstep:
-            # late answers to the previous SYNC: apply them now, so they are never taken for answers to
-            # this one (that would leave the gateway one period behind the plant)
-            while (item := self.buses.recv(timeout_s=0.0)) is not None:
-                self.apply_frame(*item)
-        if self.master.nmt_start_due(now_s):
-            for b in buses:
-                self.buses.send(b, self.codec.encode_nmt("start", 0))
-        for b in buses:
-            self.buses.send(b, self.codec.encode_sync())
+        """NMT 'start' while nodes are not operational, then SYNC on each bus (CommandSender.send_sync)."""
+        if self.lockstep:  # late answers to the previous SYNC first (Feedback.apply_pending)
+            self.feedback.apply_pending(self.buses, self.now_s)
+        self.commands.send_sync(now_s)
         self.pump()
 
     # ---- 2. + 3. feedback -------------------------------------------------------------------------
@@ -157,11 +123,11 @@ class Gateway:
         """Read the frames answering the SYNC (service.feedback.Feedback.collect; wait limit: lockstep
         ``lockstep_wait_s``, realtime half a period)."""
         wait_s = self.cfg.lockstep_wait_s if self.lockstep else 0.5 * self.period_s
-        self.feedback.collect(self.buses, state, self._now_s, self.lockstep, wait_s)
+        self.feedback.collect(self.buses, state, self.now_s, self.lockstep, wait_s)
 
     def apply_frame(self, bus_name: str, msg: can.Message) -> bool:
         """Decode one frame and feed it to the master / estimator; True if it was feedback we use."""
-        return self.feedback.apply(bus_name, msg, self._now_s)
+        return self.feedback.apply(bus_name, msg, self.now_s)
 
     # ---- 4. zenoh ---------------------------------------------------------------------------------
     def poll_zenoh(self, tick: CycleTick) -> None:
@@ -175,37 +141,17 @@ class Gateway:
     def apply_command(self, cmd: str, sender: str = "local") -> None:
         """'resume' (also SIGUSR1) or 'stop' ("bad": a message that was none), logged with its sender and
         outcome (intake.CommandLog)."""
-        outcome = "rejected"
-        if cmd == "resume":
-            outcome = "accepted" if self.supervisor.request_resume(self._now_s) else "refused"
-            self.master.request_fault_reset()
-        elif cmd == "stop":
-            self.supervisor.request_stop()
-            outcome = "done"
-        self.intake.command_log.add(self._now_s, sender, cmd, outcome)
+        self.intake.apply_command(cmd, sender, self.now_s, self.supervisor, self.master)
 
     # ---- 5. safe-stop rules -----------------------------------------------------------------------
     def supervise(self) -> Mode:
         """The safe-stop rules (service.supervisor) on this cycle's observations -> mode."""
-        now = self._now_s
+        now = self.now_s
         needed = perception_needed(self.cfg.perception_required, self.last_command, self.supervisor.mode)
         motion = None
         if self.supervisor.mode is Mode.RUNNING and self.last_command is not None and self.estimator.has_ins:
-            x = self.estimator.state(now)
-            s_m = self.mission.arc_length_m(x)
-            fb = self.consecutive_fallbacks
-            motion = motion_observation(self.last_command, x, s_m, self.wheel_radius_m, fb, self.estimator)
-        obs = Observation(
-            now_s=now,
-            stream_age_s=self.feedback.ages(now),
-            stream_timeout_s=self.feedback.stream_timeout_s,
-            all_enabled=self.master.all_enabled,
-            faulted_nodes=self.master.faulted,
-            perception_ok=self.obstacles.perception_ok,
-            perception_needed=needed,
-            motion=motion,
-            bus_causes=self.feedback.monitor.causes(now),
-        )
+            motion = self.mission.motion(self.last_command, self.estimator, now, self.wheel_radius_m)
+        obs = self.feedback.observation(now, self.obstacles.perception_ok, needed, motion)
         if self.shutdown_requested:
             self.supervisor.shutdown(now)
             return Mode.SHUTDOWN
@@ -216,33 +162,23 @@ class Gateway:
     # ---- 6. decide --------------------------------------------------------------------------------
     def decide(self, state: CycleState, mode: Mode) -> None:
         """Running: a controller step at the mission time; shutdown: the ramp; otherwise stop torques."""
-        now, fb = self._now_s, self.feedback
+        now, fb = self.now_s, self.feedback
         state.mission_t_s = self.mission.t_s
         if mode is Mode.RUNNING and self.estimator.has_ins:
-            x, poses = self.estimator.state(now), self.estimator.poses
-            legs = LegState(poses.track_m, poses.body_raise_m) if poses is not None else None
             visible = self.obstacles.visible(self.perception_clock(state.tick))
-            t, cmd = self.mission.command(x, visible, legs, self.supervisor.resumes)
+            t, cmd = self.mission.controller_step(self.estimator, now, visible, self.supervisor.resumes)
             self.last_command = state.command = cmd
-            self.consecutive_fallbacks = 0 if cmd.solver_ok else self.consecutive_fallbacks + 1
             state.controller_t_s = t
             state.torque_nm = np.asarray(cmd.motor_torque_nm, dtype=float).copy()
             self.commands.plan(cmd, fb.cyl_pos_m)
-            self.mission.advance()
-        elif mode in (Mode.SHUTDOWN, Mode.SAFE_STOP):
-            usable, w = fb.drives_usable(now, self.master.faulted), self.estimator.wheel_speed_radps
-            k, lim = self.cfg.brake_gain_nm_per_radps, self.cfg.brake_torque_max_nm
-            state.torque_nm = brake_torque(w, usable, k, lim)
-            if mode is Mode.SHUTDOWN:
-                resting = self.estimator.has_ins and at_rest(self.estimator.state(now), self.wheel_radius_m)
-                state.torque_nm, disable = self.ramp.torque(now, state.torque_nm, resting)
-                if disable:
-                    self.master.want_enabled = False
-        else:
-            state.torque_nm = np.zeros(4)
+        else:  # safe stop: brake; shutdown: the ramp; otherwise zero (service.mission.stop_torque)
+            usable, r_m = fb.drives_usable(now, self.master.faulted), self.wheel_radius_m
+            u, disable = stop_torque(mode, now, self.estimator, usable, self.cfg, self.ramp, r_m)
+            state.torque_nm = u
+            if disable:
+                self.master.want_enabled = False
         self.commands.hold_if_unplanned(fb.cyl_pos_m)
         self.estimator.on_torque(state.torque_nm, now)
-        self._last_torque_nm = state.torque_nm
 
     # ---- 7. commands ------------------------------------------------------------------------------
     def send_commands(self, state: CycleState, mode: Mode) -> None:
@@ -257,39 +193,23 @@ class Gateway:
     # ---- 8. status --------------------------------------------------------------------------------
     def status(self) -> dict:
         """The status message (JSON on bitnaza/gateway/status; docs/service.md)."""
-        return status_message(
-            t_s=self._now_s,
-            mission_t_s=self.mission.t_s,
-            stamp_clock_s=self.intake.now_s,
-            s_m=self.robot_s_m(),
-            cycle=self._cycles,
-            supervisor=self.supervisor,
-            command=self.last_command,
-            deadline_misses=self._tick.deadline_misses,
-            frame_errors=self.codec.errors,
-            obstacles=self.obstacles,
-            master=self.master,
-            can_monitor=self.feedback.monitor.summary(),
-            inbox_drops=self.intake.inbox_drops(),
-            commands=self.intake.command_log.summary(),
-            handling_errors=self.handling_errors(),
-        )
+        return gateway_status(self)
 
     def robot_s_m(self) -> float | None:
         """The robot's arc length along the scenario path, m (None before the first INS frame)."""
         return self.mission.arc_length_m(self.estimator.state()) if self.estimator.has_ins else None
 
     def publish_status(self) -> None:
-        if self.zenoh is None or self._now_s - self._last_status_s < self.cfg.status_period_s - 1e-9:
+        if self.zenoh is None or self.now_s - self._last_status_s < self.cfg.status_period_s - 1e-9:
             return
-        self._last_status_s = self._now_s
+        self._last_status_s = self.now_s
         self.zenoh.publish_status(self.status())
 
     # ---- the whole cycle --------------------------------------------------------------------------
     def cycle(self, tick: CycleTick) -> Mode:
         """One control period: steps 1-8, then the record to the hooks."""
-        self._now_s, self._tick = tick.t_s, tick
-        self._cycles += 1
+        self.now_s, self.last_tick = tick.t_s, tick
+        self.cycles += 1
         state = CycleState(tick)
         self.feedback.start_period(tick.t_s)
         self.send_sync(tick.t_s)
@@ -300,18 +220,13 @@ class Gateway:
         self.decide(state, mode)
         self.send_commands(state, mode)
         self.publish_status()
-        rec = state.freeze(self._cycles - 1, mode, self.estimator, *self.intake.take_obstacle_news())
-        self._record = rec
+        rec = state.freeze(self.cycles - 1, mode, self.estimator, *self.intake.take_obstacle_news())
+        self.last_record = rec
         for hook in self._hooks:
             hook(rec)
         return mode
 
     # ---- what the runner and the reports read -----------------------------------------------------
-    @property
-    def last_record(self) -> CycleRecord | None:
-        """The latest cycle's record (None before the first cycle)."""
-        return self._record
-
     @property
     def mode(self) -> Mode:
         """The supervisor's mode."""
@@ -325,7 +240,7 @@ class Gateway:
     @property
     def shutdown_done(self) -> bool:
         """Shutdown finished: drives disabled, or 1 s past the ramp without every node confirming."""
-        return self.ramp.done(self._now_s, self.disabled)
+        return self.ramp.done(self.now_s, self.disabled)
 
     @property
     def disabled(self) -> bool:
@@ -333,15 +248,8 @@ class Gateway:
         return not self.master.want_enabled and self.master.all_disabled
 
     def handling_errors(self) -> dict[str, int]:
-        """Failures counted and survived, per reason: frame handling, leg kinematics, bus send/receive,
-        encoder refusals, bad commands."""
-        parts = (
-            self.feedback.errors,
-            self.commands.errors,
-            getattr(self.buses, "errors", {}),
-            self.intake.errors,
-        )
-        return {k: int(v) for part in parts for k, v in part.items()}
+        """Failures counted and survived, per reason (service.status.handling_errors)."""
+        return handling_errors(self)
 
     def frame_errors(self) -> int:
         """Total frames the codec dropped, plus encoder refusals."""

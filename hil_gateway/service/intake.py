@@ -9,6 +9,7 @@ bad, is logged with its sender (``CommandLog``: a ring of the newest, a count pe
 
 from __future__ import annotations
 
+import time
 from collections import Counter, deque
 from collections.abc import Callable
 from typing import Any
@@ -18,7 +19,7 @@ from hil_gateway.perception.obstacles import ObstacleTable
 from hil_gateway.perception.zenoh_link import ANONYMOUS, Received, parse_command
 from hil_gateway.service.record import AcceptedObstacle
 from hil_gateway.service.scheduler import CycleTick
-from hil_gateway.service.supervisor import Mode
+from hil_gateway.service.supervisor import Mode, Supervisor
 from hil_gateway.world.obstacles import ObstacleEvent
 
 
@@ -58,6 +59,11 @@ class CommandLog:
             "by_sender": dict(self.by_sender),
             "latest": [list(e) for e in list(self.entries)[-latest:]],
         }
+
+
+def default_perception_clock(lockstep: bool) -> Callable[[CycleTick], float]:
+    """The obstacle stamps' clock when none is given: lockstep, the cycle clock; realtime, time.time, s."""
+    return (lambda tick: tick.t_s) if lockstep else (lambda tick: time.time())
 
 
 class ZenohIntake:
@@ -113,6 +119,18 @@ class ZenohIntake:
                 self.errors["bad_command"] += 1
                 commands.append(("bad", sender))
         return commands
+
+    def apply_command(self, cmd: str, sender: str, now_s: float, supervisor: Supervisor, master: Any) -> None:
+        """'resume' (supervisor resume request, and a fault reset of ``master``) or 'stop' ("bad": a
+        message that was none), logged with its sender and outcome in ``command_log``."""
+        outcome = "rejected"
+        if cmd == "resume":
+            outcome = "accepted" if supervisor.request_resume(now_s) else "refused"
+            master.request_fault_reset()
+        elif cmd == "stop":
+            supervisor.request_stop()
+            outcome = "done"
+        self.command_log.add(now_s, sender, cmd, outcome)
 
     def inbox_drops(self) -> dict[str, dict[str, int]]:
         """Inbox -> reason -> messages not stored (full, oversize), for the status."""

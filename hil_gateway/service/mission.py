@@ -7,15 +7,28 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from hil_gateway.control.types import ControlCommand, LegState
-from hil_gateway.service.supervisor import MotionObservation
+from hil_gateway.service.supervisor import Mode, MotionObservation
+from hil_gateway.world.obstacles import ObstacleEvent
 
 SLIP_SPEED_FLOOR_MPS = 0.3  # slip (eq 8) is judged against at least this speed: at a crawl it means nothing
 STANDSTILL_MPS = 0.05  # shut-down: at rest below this body and wheel-rim speed, m/s
+
+
+class Controller(Protocol):
+    """What the gateway steps once per running cycle: EventMpcController (or anything with its ``step``)."""
+
+    def step(
+        self,
+        t_s: float,
+        x: np.ndarray,
+        obstacles: Sequence[ObstacleEvent] = (),
+        legs: LegState | None = None,
+    ) -> ControlCommand: ...
 
 
 class MissionClock:
@@ -32,6 +45,7 @@ class MissionClock:
         self.path = path
         self.t_s = 0.0  # mission time, s
         self.started = False
+        self.consecutive_fallbacks = 0  # controller steps in a row without a valid plan
         self._resumes_seen = 0
 
     def command(
@@ -51,6 +65,18 @@ class MissionClock:
                 reset(t, x)
         return t, self.controller.step(t, x, obstacles, legs=legs)
 
+    def controller_step(
+        self, estimator: Any, now_s: float, obstacles: Sequence[Any], resumes: int
+    ) -> tuple[float, ControlCommand]:
+        """``command`` at the estimate of ``now_s`` (legs from the estimator's poses), then the clock
+        advances one period: (mission time of the step, command). Counts ``consecutive_fallbacks``."""
+        x, poses = estimator.state(now_s), estimator.poses
+        legs = LegState(poses.track_m, poses.body_raise_m) if poses is not None else None
+        t, cmd = self.command(x, obstacles, legs, resumes)
+        self.consecutive_fallbacks = 0 if cmd.solver_ok else self.consecutive_fallbacks + 1
+        self.advance()
+        return t, cmd
+
     def step_time(self, x: np.ndarray) -> float:
         """The mission time for a controller step at state ``x``, s (aligns it at the first step)."""
         if not self.started:
@@ -65,6 +91,13 @@ class MissionClock:
     def arc_length_m(self, x: np.ndarray) -> float:
         """The robot's arc length along the path at state ``x``, m."""
         return float(self.path.project(float(x[0]), float(x[1]))[0])
+
+    def motion(
+        self, command: ControlCommand | None, estimator: Any, now_s: float, wheel_radius_m: float
+    ) -> MotionObservation:
+        """``motion_observation`` at the estimate of ``now_s`` (arc length along this clock's path)."""
+        x, fallbacks = estimator.state(now_s), self.consecutive_fallbacks
+        return motion_observation(command, x, self.arc_length_m(x), wheel_radius_m, fallbacks, estimator)
 
     def aligned_start(self, x: np.ndarray) -> float:
         """Mission time at which the reference reaches the robot's arc length, s (0 without a time law)."""
@@ -127,6 +160,28 @@ def brake_torque(
         if usable[i]:
             u[i] = float(np.clip(-gain_nm_per_radps * wheel_speed_radps[i], -limit_nm, limit_nm))
     return u
+
+
+def stop_torque(
+    mode: Mode,
+    now_s: float,
+    estimator: Any,
+    usable: Sequence[bool],
+    cfg: Any,
+    ramp: ShutdownRamp,
+    wheel_radius_m: float,
+) -> tuple[np.ndarray, bool]:
+    """Torque of a safe stop (``brake_torque`` with the ``[service]`` gain and limit ``cfg``) or of a
+    shut-down (``ramp`` on that brake torque), zero in any other mode, N m, and whether to disable the
+    drives now."""
+    if mode not in (Mode.SHUTDOWN, Mode.SAFE_STOP):
+        return np.zeros(4), False
+    w = estimator.wheel_speed_radps
+    u = brake_torque(w, usable, cfg.brake_gain_nm_per_radps, cfg.brake_torque_max_nm)
+    if mode is not Mode.SHUTDOWN:
+        return u, False
+    resting = estimator.has_ins and at_rest(estimator.state(now_s), wheel_radius_m)
+    return ramp.torque(now_s, u, resting)
 
 
 class ShutdownRamp:

@@ -97,3 +97,31 @@ def status_message(
         "commands": dict(commands or {}),
         "handling_errors": dict(handling_errors or {}),
     }
+
+
+def handling_errors(gw: Any) -> dict[str, int]:
+    """A ``Gateway``'s failures counted and survived, per reason: frame handling, leg kinematics, bus
+    send/receive, encoder refusals, bad commands."""
+    parts = (gw.feedback.errors, gw.commands.errors, getattr(gw.buses, "errors", {}), gw.intake.errors)
+    return {k: int(v) for part in parts for k, v in part.items()}
+
+
+def gateway_status(gw: Any) -> dict:
+    """``status_message`` of a ``service.gateway.Gateway``'s parts (its clock, mission, intake, ...)."""
+    return status_message(
+        t_s=gw.now_s,
+        mission_t_s=gw.mission.t_s,
+        stamp_clock_s=gw.intake.now_s,
+        s_m=gw.robot_s_m(),
+        cycle=gw.cycles,
+        supervisor=gw.supervisor,
+        command=gw.last_command,
+        deadline_misses=gw.last_tick.deadline_misses,
+        frame_errors=gw.codec.errors,
+        obstacles=gw.obstacles,
+        master=gw.master,
+        can_monitor=gw.feedback.monitor.summary(),
+        inbox_drops=gw.intake.inbox_drops(),
+        commands=gw.intake.command_log.summary(),
+        handling_errors=gw.handling_errors(),
+    )
