@@ -15,6 +15,7 @@ from hil_gateway.can.cia402 import (
     STATUSWORD_OF_STATE,
     Cia402State,
     Controlword,
+    EmcyCode,
     NmtCommand,
     NmtState,
     Statusword,
@@ -30,6 +31,28 @@ _POWERED = frozenset(
         Cia402State.QUICK_STOP_ACTIVE,
     }
 )
+
+
+_S, _C = Cia402State, Controlword
+# (state, command) -> next state of the device control state machine (CiA 402 transition numbers); any
+# other command leaves the state as it is
+_TRANSITIONS: dict[tuple[Cia402State, Controlword], Cia402State] = {
+    (_S.SWITCH_ON_DISABLED, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 2
+    (_S.READY_TO_SWITCH_ON, _C.SWITCH_ON): _S.SWITCHED_ON,  # 3
+    (_S.READY_TO_SWITCH_ON, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 3 + 4 (allowed by CiA 402)
+    (_S.READY_TO_SWITCH_ON, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 7
+    (_S.READY_TO_SWITCH_ON, _C.QUICK_STOP): _S.SWITCH_ON_DISABLED,  # 7
+    (_S.SWITCHED_ON, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 4
+    (_S.SWITCHED_ON, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 6
+    (_S.SWITCHED_ON, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 10
+    (_S.SWITCHED_ON, _C.QUICK_STOP): _S.SWITCH_ON_DISABLED,  # 10
+    (_S.OPERATION_ENABLED, _C.DISABLE_OPERATION): _S.SWITCHED_ON,  # 5
+    (_S.OPERATION_ENABLED, _C.SHUTDOWN): _S.READY_TO_SWITCH_ON,  # 8
+    (_S.OPERATION_ENABLED, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 9
+    (_S.OPERATION_ENABLED, _C.QUICK_STOP): _S.QUICK_STOP_ACTIVE,  # 11
+    (_S.QUICK_STOP_ACTIVE, _C.DISABLE_VOLTAGE): _S.SWITCH_ON_DISABLED,  # 12
+    (_S.QUICK_STOP_ACTIVE, _C.ENABLE_OPERATION): _S.OPERATION_ENABLED,  # 16 (quick stop option codes 5-8)
+}
 
 
 @dataclass
@@ -98,39 +121,7 @@ class Cia402StateMachine:
                 self.state = S.SWITCH_ON_DISABLED
                 self.error_code = 0
             return self.state
-        if cmd is None or cmd is C.FAULT_RESET:
-            return self.state
-        if s is S.SWITCH_ON_DISABLED:
-            if cmd is C.SHUTDOWN:  # 2
-                self.state = S.READY_TO_SWITCH_ON
-        elif s is S.READY_TO_SWITCH_ON:
-            if cmd is C.SWITCH_ON:  # 3
-                self.state = S.SWITCHED_ON
-            elif cmd is C.ENABLE_OPERATION:  # 3 + 4 (allowed by CiA 402)
-                self.state = S.OPERATION_ENABLED
-            elif cmd in (C.DISABLE_VOLTAGE, C.QUICK_STOP):  # 7
-                self.state = S.SWITCH_ON_DISABLED
-        elif s is S.SWITCHED_ON:
-            if cmd is C.ENABLE_OPERATION:  # 4
-                self.state = S.OPERATION_ENABLED
-            elif cmd is C.SHUTDOWN:  # 6
-                self.state = S.READY_TO_SWITCH_ON
-            elif cmd in (C.DISABLE_VOLTAGE, C.QUICK_STOP):  # 10
-                self.state = S.SWITCH_ON_DISABLED
-        elif s is S.OPERATION_ENABLED:
-            if cmd is C.DISABLE_OPERATION:  # 5
-                self.state = S.SWITCHED_ON
-            elif cmd is C.SHUTDOWN:  # 8
-                self.state = S.READY_TO_SWITCH_ON
-            elif cmd is C.DISABLE_VOLTAGE:  # 9
-                self.state = S.SWITCH_ON_DISABLED
-            elif cmd is C.QUICK_STOP:  # 11
-                self.state = S.QUICK_STOP_ACTIVE
-        elif s is S.QUICK_STOP_ACTIVE:
-            if cmd is C.DISABLE_VOLTAGE:  # 12
-                self.state = S.SWITCH_ON_DISABLED
-            elif cmd is C.ENABLE_OPERATION:  # 16 (quick stop option codes 5-8)
-                self.state = S.OPERATION_ENABLED
+        self.state = _TRANSITIONS.get((s, cmd), s)  # None, FAULT_RESET and the rest: no transition
         return self.state
 
 
@@ -180,7 +171,8 @@ _WATCHDOG_STATES = frozenset(
 
 class SyncRpdoNode:
     """Communication side shared by the emulated wheel drives and cylinders (both are dataclasses with the
-    fields ``node_id``, ``sm`` (:class:`Cia402StateMachine`), ``nmt``, ``_pending`` and ``_last_rx_s``).
+    fields ``node_id``, ``sm`` (:class:`Cia402StateMachine`), ``nmt``, ``emcy_queue``, ``_pending`` and
+    ``_last_rx_s``).
 
     An RPDO is accepted only in NMT OPERATIONAL and buffered until the next SYNC (CiA 301 synchronous RPDO,
     transmission type 1); a node that is switched on and hears no RPDO for its timeout faults.
@@ -189,6 +181,7 @@ class SyncRpdoNode:
     node_id: int
     sm: Cia402StateMachine
     nmt: NmtStateMachine
+    emcy_queue: list[int]
     _pending: tuple[int, float] | None
     _last_rx_s: float | None
 
@@ -203,6 +196,19 @@ class SyncRpdoNode:
         self._pending = (int(controlword), float(value))
         self._last_rx_s = now_s
         return True
+
+    def _apply_pending(self) -> float | None:
+        """At a SYNC: the buffered RPDO's controlword goes to the state machine (an EMCY "no error" is
+        queued when that clears a fault); returns its set-point, or None when no RPDO was buffered."""
+        if self._pending is None:
+            return None
+        controlword, value = self._pending
+        self._pending = None
+        was_fault = self.sm.state is Cia402State.FAULT
+        self.sm.apply_controlword(controlword)
+        if was_fault and self.sm.state is not Cia402State.FAULT:
+            self.emcy_queue.append(EmcyCode.NO_ERROR)
+        return value
 
     def _rpdo_timed_out(self, now_s: float, timeout_s: float) -> bool:
         """True when the watchdog is armed (an RPDO came, the node is switched on, not faulted) and the last

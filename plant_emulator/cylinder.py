@@ -117,15 +117,9 @@ class CylinderDrive(SyncRpdoNode):
     def sync(self, actual_m: float) -> None:
         """A SYNC arrived: the buffered RPDO takes effect. ``actual_m`` is the cylinder's position now."""
         was_enabled = self.sm.operation_enabled
-        if self._pending is not None:
-            controlword, target = self._pending
-            self._pending = None
-            was_fault = self.sm.state is Cia402State.FAULT
-            self.sm.apply_controlword(controlword)
-            if was_fault and self.sm.state is not Cia402State.FAULT:
-                self.emcy_queue.append(EmcyCode.NO_ERROR)
-            if self.sm.operation_enabled:
-                self.commanded_m = target
+        target = self._apply_pending()
+        if target is not None and self.sm.operation_enabled:
+            self.commanded_m = target
         if not self.sm.operation_enabled:
             if was_enabled or self.commanded_m is not None:
                 self.hold_m = actual_m

@@ -112,15 +112,9 @@ class WheelDrive(SyncRpdoNode):
 
     def sync(self) -> None:
         """A SYNC arrived: the buffered RPDO takes effect."""
-        if self._pending is None:
-            return
-        controlword, torque = self._pending
-        self._pending = None
-        was_fault = self.sm.state is Cia402State.FAULT
-        self.sm.apply_controlword(controlword)
-        if was_fault and self.sm.state is not Cia402State.FAULT:
-            self.emcy_queue.append(EmcyCode.NO_ERROR)
-        self.target_torque_nm = torque
+        torque = self._apply_pending()
+        if torque is not None:
+            self.target_torque_nm = torque
 
     def nmt_command(self, command: int, target_node: int) -> None:
         """Apply an NMT command; a reset returns the drive to power-on state."""

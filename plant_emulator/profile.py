@@ -25,13 +25,13 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hil_gateway.errors import ConfigError
 from hil_gateway.model.params import BurckhardtSurface, RobotParams
+from hil_gateway.tomlconf import read_toml
 
 DEFAULT_PLANT_PROFILE = "bitnaza"
 """Profile of ``hil-gateway sim``, ``hil-gateway demo`` and ``plant-emulator run`` without ``--plant``.
@@ -356,11 +356,5 @@ def load_plant_profile(name_or_path: str | Path | None = None) -> PlantProfile:
             raise PlantProfileError(
                 f"unknown plant profile {text!r}; shipped: {shipped_profiles()} (or a .toml path)"
             )
-    try:
-        with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
-    except OSError as exc:
-        raise PlantProfileError(f"{path}: cannot read: {exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise PlantProfileError(f"{path}: not valid TOML: {exc}") from exc
+    doc = read_toml(path, PlantProfileError)
     return PlantProfile.from_dict(doc, str(path), default_name=path.stem)

@@ -183,112 +183,41 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
     msgs: list[Msg] = []
     cw = word_signals("CW", CONTROLWORD_FIELDS, "0x6040 controlword")
     sw = word_signals("SW", STATUSWORD_FIELDS, "0x6041 statusword")
+
+    def rpdo1(length: int, target: Sig, mode: str) -> Msg:
+        text = f"RPDO1, cyclic synchronous {mode}. Source: {SRC_CIA402}."
+        return Msg(
+            f"{prefix}_RPDO1", rpdo_id(node, 1), length, "GATEWAY", [dev], [*cw, target], text, period_ms
+        )
+
+    def tpdo(n: int, length: int, sigs: list[Sig]) -> Msg:
+        text = f"TPDO{n}, transmission type 1 (every SYNC). Source: {SRC_CIA402}."
+        return Msg(f"{prefix}_TPDO{n}", tpdo_id(node, n), length, dev, receivers, sigs, text, period_ms)
+
     if kind == "drive":
+        permille = {"minimum": -3000, "maximum": 3000, "unit": "permille"}
+        torque_cmt = "0x6071 target torque, per mille of rated torque 0x6076"
         msgs.append(
-            Msg(
-                f"{prefix}_RPDO1",
-                rpdo_id(node, 1),
+            rpdo1(
                 4,
-                "GATEWAY",
-                [dev],
-                [
-                    *cw,
-                    Sig(
-                        "TargetTorque",
-                        16,
-                        16,
-                        True,
-                        minimum=-3000,
-                        maximum=3000,
-                        unit="permille",
-                        comment="0x6071 target torque, per mille of rated torque 0x6076",
-                    ),
-                ],
-                f"RPDO1, cyclic synchronous torque mode (0x6060 = 10). Source: {SRC_CIA402}.",
-                period_ms,
+                Sig("TargetTorque", 16, 16, True, **permille, comment=torque_cmt),
+                "torque mode (0x6060 = 10)",
             )
         )
-        msgs.append(
-            Msg(
-                f"{prefix}_TPDO1",
-                tpdo_id(node, 1),
-                4,
-                dev,
-                receivers,
-                [
-                    *sw,
-                    Sig(
-                        "TorqueActual",
-                        16,
-                        16,
-                        True,
-                        minimum=-3000,
-                        maximum=3000,
-                        unit="permille",
-                        comment="0x6077 torque actual value, per mille of rated torque",
-                    ),
-                ],
-                f"TPDO1, transmission type 1 (every SYNC). Source: {SRC_CIA402}.",
-                period_ms,
-            )
-        )
-        msgs.append(
-            Msg(
-                f"{prefix}_TPDO2",
-                tpdo_id(node, 2),
-                8,
-                dev,
-                receivers,
-                [
-                    Sig(
-                        "VelocityActual",
-                        0,
-                        32,
-                        True,
-                        unit="inc/s",
-                        comment="0x606C velocity actual value, motor encoder increments per second",
-                    ),
-                    Sig(
-                        "PositionActual",
-                        32,
-                        32,
-                        True,
-                        unit="inc",
-                        comment="0x6064 position actual value, motor encoder increments, wraps modulo 2^32",
-                    ),
-                ],
-                f"TPDO2, transmission type 1 (every SYNC). Source: {SRC_CIA402}.",
-                period_ms,
-            )
-        )
+        actual_cmt = "0x6077 torque actual value, per mille of rated torque"
+        msgs.append(tpdo(1, 4, [*sw, Sig("TorqueActual", 16, 16, True, **permille, comment=actual_cmt)]))
+        vel_cmt = "0x606C velocity actual value, motor encoder increments per second"
+        pos_cmt = "0x6064 position actual value, motor encoder increments, wraps modulo 2^32"
+        motion = [
+            Sig("VelocityActual", 0, 32, True, unit="inc/s", comment=vel_cmt),
+            Sig("PositionActual", 32, 32, True, unit="inc", comment=pos_cmt),
+        ]
+        msgs.append(tpdo(2, 8, motion))
     else:
-        msgs.append(
-            Msg(
-                f"{prefix}_RPDO1",
-                rpdo_id(node, 1),
-                6,
-                "GATEWAY",
-                [dev],
-                [*cw, Sig("TargetPosition", 16, 32, True, unit="inc", comment="0x607A target position")],
-                f"RPDO1, cyclic synchronous position mode (0x6060 = 8). Source: {SRC_CIA402}.",
-                period_ms,
-            )
-        )
-        msgs.append(
-            Msg(
-                f"{prefix}_TPDO1",
-                tpdo_id(node, 1),
-                6,
-                dev,
-                receivers,
-                [
-                    *sw,
-                    Sig("PositionActual", 16, 32, True, unit="inc", comment="0x6064 position actual value"),
-                ],
-                f"TPDO1, transmission type 1 (every SYNC). Source: {SRC_CIA402}.",
-                period_ms,
-            )
-        )
+        target = Sig("TargetPosition", 16, 32, True, unit="inc", comment="0x607A target position")
+        msgs.append(rpdo1(6, target, "position mode (0x6060 = 8)"))
+        actual = Sig("PositionActual", 16, 32, True, unit="inc", comment="0x6064 position actual value")
+        msgs.append(tpdo(1, 6, [*sw, actual]))
     hb_ms = round((cfg.drives if kind == "drive" else cfg.cylinders).heartbeat_period_s * 1000)
     msgs.append(
         Msg(

@@ -102,6 +102,18 @@ def free_tcp_port() -> int:
         return int(s.getsockname()[1])
 
 
+def start_plant_process(cmd: list[str], ready: Path, timeout_s: float = 60.0) -> subprocess.Popen:
+    """Start the plant-side process ``cmd`` and wait until it creates its ``ready`` file (RuntimeError
+    when it exits first or ``timeout_s`` passes)."""
+    proc = subprocess.Popen(cmd)
+    end = time.monotonic() + timeout_s
+    while not ready.exists():
+        if proc.poll() is not None or time.monotonic() > end:
+            raise RuntimeError(f"plant side did not start (exit {proc.poll()})")
+        time.sleep(0.05)
+    return proc
+
+
 def _recorder(path: Path, can_cfg: Any):
     from hil_gateway.traces.record import gateway_trace_recorder
 
@@ -210,6 +222,11 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         side: PlantSide | None = None
         proc: subprocess.Popen | None = None
         pump = None
+
+        def service() -> Gateway:  # the gateway's zenoh peer listens on `endpoint`
+            kw = {"zenoh_listen": [endpoint], "zenoh_connect": [], "pump": pump, "controller": controller}
+            return open_service(stack, cfg, can_cfg, scenario, **kw)
+
         emu_thread: threading.Thread | None = None
         emu_stop = threading.Event()
         if opts.bus == "virtual":
@@ -236,16 +253,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 def pump() -> None:
                     side.emulator.poll(0.0)
 
-            gw = open_service(
-                stack,
-                cfg,
-                can_cfg,
-                scenario,
-                zenoh_listen=[endpoint],
-                zenoh_connect=[],
-                pump=pump,
-                controller=controller,
-            )
+            gw = service()
             perception = make_perception()
             side = PlantSide(
                 can_cfg, scenario, direct, emu_cfg, perception, opts.faults, plant=plant, seed=opts.seed
@@ -256,15 +264,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 )
                 emu_thread.start()
         else:
-            gw = open_service(
-                stack,
-                cfg,
-                can_cfg,
-                scenario,
-                zenoh_listen=[endpoint],
-                zenoh_connect=[],
-                controller=controller,
-            )
+            gw = service()
             tmp = Path(tempfile.mkdtemp(prefix="hil-demo-"))
             rep_path, ready = tmp / "plant.json", tmp / "ready"
             cmd = [
@@ -296,12 +296,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 cmd += ["--perception-range-m", str(opts.perception_range_m)]
             if opts.faults:
                 cmd += ["--faults", json.dumps([asdict(f) for f in opts.faults])]
-            proc = subprocess.Popen(cmd)
-            end = time.monotonic() + 60.0
-            while not ready.exists():
-                if proc.poll() is not None or time.monotonic() > end:
-                    raise RuntimeError(f"plant side did not start (exit {proc.poll()})")
-                time.sleep(0.05)
+            proc = start_plant_process(cmd, ready)
             if recorder is not None:  # separate processes: a tap socket per wire sees both directions
                 stack.enter_context(_Tap(can_cfg, recorder))
         events_log = None

@@ -43,7 +43,7 @@ import zenoh
 
 from hil_gateway.can.buses import with_interface
 from hil_gateway.can.config import load_can_config
-from hil_gateway.hil.demo import free_tcp_port
+from hil_gateway.hil.demo import free_tcp_port, start_plant_process
 from hil_gateway.hil.perception_standin import (
     PerceptionStandIn,
     PerceptionStandInConfig,
@@ -367,13 +367,7 @@ class _ProcessPlant:
         ]  # fmt: skip
         if script:
             cmd += ["--faults", json.dumps([asdict(f) for f in script])]
-        proc = subprocess.Popen(cmd)
-        end = time.monotonic() + 60.0
-        while not ready.exists():
-            if proc.poll() is not None or time.monotonic() > end:
-                raise RuntimeError(f"plant side did not start (exit {proc.poll()})")
-            time.sleep(0.05)
-        return proc
+        return start_plant_process(cmd, ready)
 
     def pump(self) -> None:
         pass

@@ -35,6 +35,7 @@ from hil_gateway.control.config import ControllerConfig
 from hil_gateway.errors import ConfigError
 from hil_gateway.hil.sweep.plant import PlantDrawError, check_draw_key, read_robot_doc, surfaces_of
 from hil_gateway.resources import data_path
+from hil_gateway.tomlconf import read_toml
 from hil_gateway.world.scenario import ScenarioError, load_scenario, scenario_path
 
 MODES = ("sim", "demo")
@@ -119,8 +120,24 @@ class Draw:
         return {"nominal": self.nominal, "tolerance": self.tolerance, "distribution": self.kind}
 
 
+@dataclass(frozen=True, kw_only=True)
+class RunSettings:
+    """How every run of a sweep runs (the [sweep] keys of the module docstring that a run task carries)."""
+
+    mode: str = "sim"
+    controller: str | None = None
+    solver: str = "rti"
+    duration_s: float | None = None
+    robot: str | None = None
+    plant_profile: str | None = None
+
+    def run_settings(self) -> dict[str, Any]:
+        """These fields by name (mode, controller, solver, duration_s, robot, plant_profile)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(RunSettings)}
+
+
 @dataclass(frozen=True)
-class SweepSpec:
+class SweepSpec(RunSettings):
     """A parsed, validated sweep (see the module docstring for the meaning of each field).
 
     ``scenarios`` holds shipped names or absolute paths; ``robot`` an absolute path or None (shipped);
@@ -130,12 +147,6 @@ class SweepSpec:
     scenarios: tuple[str, ...]
     samples: int = 8
     seed: int = 0
-    mode: str = "sim"
-    controller: str | None = None
-    solver: str = "rti"
-    duration_s: float | None = None
-    robot: str | None = None
-    plant_profile: str | None = None
     run_plots: bool = False
     worst_by: str = "max_abs_error_lateral_m"
     name: str = "sweep"
@@ -173,7 +184,7 @@ class SweepSpec:
 
 
 @dataclass(frozen=True)
-class RunTask:
+class RunTask(RunSettings):
     """One run of a sweep: everything a worker needs (picklable; no open resources).
 
     ``run_id`` ("<scenario>/<settings label>/<sample>") is the key of the run in runs.jsonl.
@@ -189,12 +200,6 @@ class RunTask:
     settings: dict[str, Any]
     settings_label: str
     draws: dict[str, Any]
-    mode: str = "sim"
-    controller: str | None = None
-    solver: str = "rti"
-    duration_s: float | None = None
-    robot: str | None = None
-    plant_profile: str | None = None
     plots: bool = False
     scenario_doc: dict[str, Any] | None = field(default=None, repr=False)
     robot_doc: dict[str, Any] | None = field(default=None, repr=False)
@@ -205,12 +210,7 @@ class RunTask:
             "scenario": self.scenario,
             "settings": dict(self.settings),
             "draws": dict(self.draws),
-            "mode": self.mode,
-            "controller": self.controller,
-            "solver": self.solver,
-            "duration_s": self.duration_s,
-            "robot": self.robot,
-            "plant_profile": self.plant_profile,
+            **self.run_settings(),
         }
 
 
@@ -261,12 +261,7 @@ def expand_tasks(spec: SweepSpec) -> list[RunTask]:
                         settings=dict(combo),
                         settings_label=slabel,
                         draws=draw_values(spec.draws, seed),
-                        mode=spec.mode,
-                        controller=spec.controller,
-                        solver=spec.solver,
-                        duration_s=spec.duration_s,
-                        robot=spec.robot,
-                        plant_profile=spec.plant_profile,
+                        **spec.run_settings(),
                         plots=spec.run_plots,
                         scenario_doc=scen_doc,
                         robot_doc=robot_doc,
@@ -289,13 +284,7 @@ def sweep_file_path(name_or_path: str | Path) -> Path:
 def load_sweep_file(name_or_path: str | Path) -> SweepSpec:
     """Parse and validate a sweep file (a shipped name or a path); SweepSpecError on any problem."""
     p = sweep_file_path(name_or_path)
-    try:
-        with open(p, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as e:
-        raise SweepSpecError(f"{p}: cannot read: {e}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise SweepSpecError(f"{p}: not valid TOML: {e}") from e
+    doc = read_toml(p, SweepSpecError)
     return spec_from_dict(doc, src=str(p), base_dir=p.resolve().parent)
 
 
