@@ -10,8 +10,10 @@ the gateway makes (``Feedback.apply`` for ``ins_pva`` / ``drive_motion`` / ``cyl
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from typing import Any
 
+import can
 import numpy as np
 
 from hil_gateway.can.codec import Codec
@@ -60,19 +62,27 @@ class CanFeedback:
             return
         self.estimator.on_ins(ins_sample(dec.signals, now_s, self.gnss_clock))  # as Feedback.apply
 
+    def _through_codec(self, kind: str, bus: str, encode: Callable[..., can.Message], *args: Any) -> Any:
+        """A frame of ``kind`` encoded from ``args`` and decoded back as the gateway would; None (counted
+        per reason) when the encoder refuses the values or the frame does not decode to ``kind``."""
+        try:
+            msg = encode(*args)
+        except ValueError:
+            self.errors[f"encode:{kind}"] += 1
+            return None
+        dec = self.codec.decode(msg, bus)
+        if dec is None or dec.kind != kind:
+            self.errors[f"decode:{kind}"] += 1
+            return None
+        return dec
+
     def wheels(self, tpdos: list[Any]) -> None:
         """The drives' TPDO2 values (``plant_emulator.drive.DriveTpdo``, W1..W4)."""
+        codec = self.codec
         for i, tp in enumerate(tpdos):
-            try:
-                msg = self.codec.encode_drive_motion(
-                    self.codec.drive_node(i + 1), tp.wheel_speed_rad_s, tp.wheel_angle_rad
-                )
-            except ValueError:
-                self.errors["encode:drive_motion"] += 1
-                continue
-            dec = self.codec.decode(msg, self.cfg.drives.bus)
-            if dec is None or dec.kind != "drive_motion":
-                self.errors["decode:drive_motion"] += 1
+            args = (codec.drive_node(i + 1), tp.wheel_speed_rad_s, tp.wheel_angle_rad)
+            dec = self._through_codec("drive_motion", self.cfg.drives.bus, codec.encode_drive_motion, *args)
+            if dec is None:
                 continue
             self.estimator.on_wheel_speed(dec.index[0] - 1, float(dec.signals["wheel_speed_radps"]))
 
@@ -85,15 +95,10 @@ class CanFeedback:
         self._cyl_raw = pos.copy()
         for li in range(4):
             for ci in range(6):
-                try:
-                    node = self.codec.cylinder_node(li + 1, ci + 1)
-                    msg = self.codec.encode_cylinder_status(node, _STATUS_ENABLED, float(pos[li, ci]))
-                except ValueError:
-                    self.errors["encode:cylinder_status"] += 1
-                    continue
-                dec = self.codec.decode(msg, self.cfg.cylinders.bus)
-                if dec is None or dec.kind != "cylinder_status":
-                    self.errors["decode:cylinder_status"] += 1
+                args = (self.codec.cylinder_node(li + 1, ci + 1), _STATUS_ENABLED, float(pos[li, ci]))
+                encode = self.codec.encode_cylinder_status
+                dec = self._through_codec("cylinder_status", self.cfg.cylinders.bus, encode, *args)
+                if dec is None:
                     continue
                 leg, cyl = dec.index
                 self.cyl_pos_m[leg - 1, cyl - 1] = float(dec.signals["position_m"])

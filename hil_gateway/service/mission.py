@@ -23,11 +23,7 @@ class Controller(Protocol):
     """What the gateway steps once per running cycle: EventMpcController (or anything with its ``step``)."""
 
     def step(
-        self,
-        t_s: float,
-        x: np.ndarray,
-        obstacles: Sequence[ObstacleEvent] = (),
-        legs: LegState | None = None,
+        self, t_s: float, x: np.ndarray, obstacles: Sequence[ObstacleEvent] = (), legs: LegState | None = None
     ) -> ControlCommand: ...
 
 

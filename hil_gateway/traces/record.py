@@ -16,7 +16,7 @@ import dataclasses
 import pathlib
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import ClassVar
 
 import can
@@ -287,6 +287,25 @@ def gateway_trace_recorder(path: str | pathlib.Path, can_cfg: CanConfig, max_byt
     )
 
 
+def _waits(
+    stop: threading.Event,
+    recorder: TraceRecorder,
+    duration_s: float | None,
+    max_frames: int | None,
+    poll_s: float,
+) -> Iterator[float]:
+    """A recording loop's waits, s (``poll_s``, shortened to the end of ``duration_s``, wall clock), until
+    ``stop`` is set, ``duration_s`` has passed or ``max_frames`` frames were written."""
+    t_end = None if duration_s is None else time.monotonic() + duration_s
+    while not stop.is_set():
+        now = time.monotonic()
+        if t_end is not None and now >= t_end:
+            return
+        if max_frames is not None and recorder.frames_written >= max_frames:
+            return
+        yield poll_s if t_end is None else max(0.0, min(poll_s, t_end - now))
+
+
 def record(
     buses: Sequence[can.BusABC],
     recorder: TraceRecorder,
@@ -301,14 +320,9 @@ def record(
     Frames from all buses go into one file; each keeps its ``channel`` (e.g. ``can0``/``can1``).
     """
     notifier = can.Notifier(list(buses), [recorder], timeout=poll_s)
-    t_end = None if duration_s is None else time.monotonic() + duration_s
     try:
-        while not stop.is_set():
-            if t_end is not None and time.monotonic() >= t_end:
-                break
-            if max_frames is not None and recorder.frames_written >= max_frames:
-                break
-            stop.wait(poll_s if t_end is None else max(0.0, min(poll_s, t_end - time.monotonic())))
+        for wait_s in _waits(stop, recorder, duration_s, max_frames, poll_s):
+            stop.wait(wait_s)
     finally:
         notifier.stop()
         recorder.stop()
@@ -326,16 +340,9 @@ def record_socketcan(
     """As :func:`record`, from a :class:`hil_gateway.traces.socketcan_rx.SocketcanReader` in this thread
     (no Notifier threads); the kernel's drop count goes into ``recorder.kernel_dropped`` (and so into the
     trace's bus map). Frames read together from two interfaces are written in time stamp order."""
-    t_end = None if duration_s is None else time.monotonic() + duration_s
     try:
-        while not stop.is_set():
-            now = time.monotonic()
-            if t_end is not None and now >= t_end:
-                break
-            if max_frames is not None and recorder.frames_written >= max_frames:
-                break
-            wait = poll_s if t_end is None else max(0.0, min(poll_s, t_end - now))
-            msgs = reader.read(wait)
+        for wait_s in _waits(stop, recorder, duration_s, max_frames, poll_s):
+            msgs = reader.read(wait_s)
             if len(reader.channels) > 1:
                 msgs.sort(key=lambda m: m.timestamp)
             for m in msgs:
