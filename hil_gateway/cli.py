@@ -1,4 +1,5 @@
-"""``hil-gateway`` command line: one sub-command per module, each exposing ``add_arguments`` and ``run``.
+"""``hil-gateway`` command line (developer note): one sub-command per module, each exposing ``add_arguments``
+and ``run``; the user-facing texts are DESCRIPTION, EPILOG and each module's HELP.
 
 A command module provides::
 
@@ -13,7 +14,17 @@ import argparse
 import importlib
 import sys
 
+from hil_gateway import __version__
 from hil_gateway.rt import limit_numeric_threads
+
+DESCRIPTION = (
+    "HIL gateway of the BITNAZA four wheel-leg robot: the event-based MPC service over CAN and zenoh, "
+    "its plant emulator demo, and CAN trace tools (record, play, decode, replay-check)."
+)
+EPILOG = (
+    "Run 'hil-gateway COMMAND --help' for the options of a command. "
+    "Times are in seconds (options ending in -s)."
+)
 
 # sub-command name -> module implementing it (command modules keep their heavy imports inside run())
 COMMANDS: dict[str, str] = {
@@ -34,8 +45,9 @@ COMMANDS: dict[str, str] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="hil-gateway", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser = argparse.ArgumentParser(prog="hil-gateway", description=DESCRIPTION, epilog=EPILOG)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", title="commands")
     for name, module_name in COMMANDS.items():
         module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=module.HELP, description=module.HELP)

@@ -8,7 +8,7 @@ Checks, in order, each with a clear message:
 3. buses: every configured socketcan interface exists, is a CAN interface, is up, runs at the configured
    bitrate (from ``ip -details -json link show``), is not bus-off; restart-ms 0 is a warning;
 4. zenoh: the configured zenoh file loads and a session opens (and reaches its router when the file names
-   connect endpoints) within ``--zenoh-timeout``; on a robot configuration (``robot_configuration``) the
+   connect endpoints) within ``--zenoh-timeout-s``; on a robot configuration (``robot_configuration``) the
    command path must be authenticated and access-controlled (``perception.zenoh_policy``): TLS-only
    mutual-TLS client, router (``[zenoh] router_config``) with access control by certificate name;
 5. the bus-load estimate per bus (warning above 50 %).

@@ -1,7 +1,7 @@
-"""``plant-emulator`` command line.
+"""``plant-emulator`` command line (developer note; the user-facing texts are DESCRIPTION and the helps).
 
 ``plant-emulator run --config gateway.toml --scenario test4 [--bus socketcan --channel vcan0
-[--leg-channel vcan1]] [--clock realtime|lockstep] [--duration S] [--start scenario|rest]
+[--leg-channel vcan1]] [--clock realtime|lockstep] [--duration-s S] [--start scenario|rest]
 [--plant PROFILE|FILE] [--seed N]``
 
 The ``[can]`` table of the config names buses, node ids and scaling; the optional ``[emulator]`` table the
@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from hil_gateway import __version__
 from hil_gateway.can.buses import CanBuses, with_interface
 from hil_gateway.can.config import CanConfig, ConfigError, load_can_config
 from hil_gateway.model.params import RobotParams, RobotParamsError, load_robot_params
@@ -37,23 +38,65 @@ from plant_emulator.profile import DEFAULT_PLANT_PROFILE, PlantProfile, PlantPro
 
 log = logging.getLogger("plant_emulator")
 
+DESCRIPTION = (
+    "Plant emulator of the BITNAZA four wheel-leg robot: its 28 CANopen actuator nodes (drives, "
+    "cylinders) and the SPAN GNSS/INS on CAN, driven by a physics model, for the hil-gateway service."
+)
+
+
+class _DeprecatedStore(argparse.Action):
+    """A hidden old option spelling: stores like the new one, after a warning on stderr."""
+
+    def __init__(self, option_strings, dest, new_name: str = "", **kwargs):
+        self.new_name = new_name
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"warning: {option_string} is deprecated, use {self.new_name}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def _renamed(parser: argparse.ArgumentParser, new: str, old: str, help: str) -> None:
+    """Float option ``new`` (seconds) and its hidden, deprecated spelling ``old``."""
+    dest = new.lstrip("-").replace("-", "_")
+    parser.add_argument(new, type=float, default=None, metavar="S", help=help)
+    kw = {"dest": dest, "type": float, "default": None, "help": argparse.SUPPRESS}
+    parser.add_argument(old, action=_DeprecatedStore, new_name=new, **kw)
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="plant-emulator", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    run = sub.add_parser("run", help="play the robot's 28 actuator nodes and the SPAN INS on the bus")
+    parser = argparse.ArgumentParser(
+        prog="plant-emulator",
+        description=DESCRIPTION,
+        epilog="Run 'plant-emulator run --help' for the options. "
+        "Times are in seconds (options ending in -s).",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", title="commands")
+    what = "play the robot's 28 actuator nodes and the SPAN INS on the bus"
+    run = sub.add_parser("run", help=what, description=what)
     run.add_argument("--config", type=Path, default=None, help="gateway.toml ([can], optional [emulator])")
     run.add_argument("--scenario", default="test4", help="scenario name (test1..test4) or TOML path")
     run.add_argument("--robot", type=Path, default=None, help="robot parameter file (default: shipped)")
     run.add_argument(
-        "--bus", default=None, help="python-can interface for every bus (socketcan, virtual, ...)"
+        "--bus",
+        default=None,
+        metavar="IFACE",
+        help="python-can interface for every bus (socketcan, virtual, ...)",
     )
     run.add_argument("--channel", default=None, help="channel of the drive bus (and the leg bus if alone)")
     run.add_argument("--leg-channel", default=None, help="channel of the cylinder (leg) bus")
     run.add_argument("--clock", choices=CLOCK_MODES, default=None, help="realtime (default) or lockstep")
-    run.add_argument("--start", choices=("scenario", "rest"), default=None, help="initial state")
-    run.add_argument("--duration", type=float, default=None, help="stop after this much plant time, s")
-    run.add_argument("--rpdo-timeout", type=float, default=None, help="drive and cylinder RPDO timeout, s")
+    run.add_argument(
+        "--start",
+        choices=("scenario", "rest"),
+        default=None,
+        help="initial state: the scenario's start (default) or at rest",
+    )
+    _renamed(
+        run, "--duration-s", "--duration", help="stop after this much plant time, s (default: at SIGTERM)"
+    )
+    _renamed(run, "--rpdo-timeout-s", "--rpdo-timeout", help="drive and cylinder RPDO timeout, s")
     run.add_argument("--auto-start", action="store_true", help="nodes start NMT operational")
     run.add_argument(
         "--plant",
@@ -88,9 +131,9 @@ def run(args: argparse.Namespace) -> int:
             changes["clock"] = args.clock
         if args.start is not None:
             changes["start"] = args.start
-        if args.rpdo_timeout is not None:
-            changes["drive_rpdo_timeout_s"] = args.rpdo_timeout
-            changes["cylinder_rpdo_timeout_s"] = args.rpdo_timeout
+        if args.rpdo_timeout_s is not None:
+            changes["drive_rpdo_timeout_s"] = args.rpdo_timeout_s
+            changes["cylinder_rpdo_timeout_s"] = args.rpdo_timeout_s
         if args.auto_start:
             changes["auto_start"] = True
         emu_cfg = dataclasses.replace(emu_cfg, **changes)
@@ -134,7 +177,7 @@ def _serve(
     should_stop: Callable[[], bool],
     plant: PlantProfile | None = None,
 ) -> int:
-    """Open the buses and run the emulator until ``should_stop()`` or ``--duration``."""
+    """Open the buses and run the emulator until ``should_stop()`` or ``--duration-s``."""
     try:
         buses = CanBuses(can_cfg)
     except Exception as exc:  # noqa: BLE001 - python-can raises many kinds; report and exit
@@ -150,7 +193,7 @@ def _serve(
             flush=True,
         )
         wall0, cpu0 = time.monotonic(), time.process_time()
-        emu.run(duration_s=args.duration, should_stop=should_stop)
+        emu.run(duration_s=args.duration_s, should_stop=should_stop)
         wall, cpu = time.monotonic() - wall0, time.process_time() - cpu0
         print(f"plant-emulator: stopped: {emu.status_line()}", file=sys.stderr, flush=True)
         if args.summary is not None:

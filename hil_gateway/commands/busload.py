@@ -14,7 +14,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--config", default=None, help="TOML file with a [can] table (default: shipped gateway.toml)"
     )
-    parser.add_argument("--control-period-ms", type=float, default=None, help="override control_period_s")
+    parser.add_argument(
+        "--control-period-ms",
+        type=float,
+        default=None,
+        metavar="MS",
+        help="control period, ms (default: the config's control_period_s)",
+    )
     parser.add_argument("--limit-percent", type=float, default=50.0, help="exit 1 if a bus exceeds it (50)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of the table")
 

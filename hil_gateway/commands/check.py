@@ -10,13 +10,23 @@ import argparse
 import sys
 from pathlib import Path
 
+from hil_gateway.commands.common import add_renamed_argument
+
 HELP = "check that config, DBC files, CAN buses (up, bitrate) and zenoh are ready for the service"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, help="gateway.toml to check")
     parser.add_argument("--dbc-dir", help="folder of the DBC files (default: the shipped dbc/)")
-    parser.add_argument("--zenoh-timeout", type=float, default=3.0, help="zenoh session/connect timeout, s")
+    add_renamed_argument(
+        parser,
+        "--zenoh-timeout-s",
+        "--zenoh-timeout",
+        type=float,
+        default=3.0,
+        metavar="S",
+        help="zenoh session/connect timeout, s (default 3)",
+    )
     parser.add_argument(
         "--skip",
         action="append",
@@ -32,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from hil_gateway.resources import dbc_dir
 
     folder = Path(args.dbc_dir) if args.dbc_dir else dbc_dir()
-    report, table = run_checks(Path(args.config), folder, args.zenoh_timeout, set(args.skip))
+    report, table = run_checks(Path(args.config), folder, args.zenoh_timeout_s, set(args.skip))
     for f in report.findings:
         if not args.quiet or f.level != "ok":
             print(f.line())

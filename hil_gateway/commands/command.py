@@ -22,7 +22,11 @@ HELP = "operator tool: send resume / stop to the gateway over zenoh (with its se
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("command", choices=("resume", "stop"))
+    parser.add_argument(
+        "command",
+        choices=("resume", "stop"),
+        help="resume: leave a safe stop; stop: bring the robot to a safe stop",
+    )
     parser.add_argument("--zenoh-config", type=Path, default=None, help="zenoh config file (the operator's)")
     parser.add_argument("--connect", default=None, help="connect endpoint, e.g. tcp/127.0.0.1:7447")
     parser.add_argument(

@@ -3,21 +3,103 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
-from hil_gateway.traces.busspec import BusSpec, parse_bus_spec
+import can
+
+from hil_gateway.traces.busspec import DEFAULT_INTERFACE, BusSpec, parse_bus_spec
 from plant_emulator.profile import DEFAULT_PLANT_PROFILE
 
 
-def bus_spec_arg(allow_routing: bool = False):
-    """An argparse ``type=`` turning a ValueError into a clean usage error."""
+def _channel_spec_arg(text: str) -> str:
+    """An argparse ``type=`` checking a ``--channel`` value's syntax (a clean usage error); the value
+    stays text, as the interface of ``--bus`` applies after parsing."""
+    try:
+        parse_bus_spec(text, allow_routing=True)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
-    def convert(text: str) -> BusSpec:
+
+def deprecation(old: str, new: str) -> None:
+    """One warning line on stderr for a deprecated option spelling that still works."""
+    print(f"warning: {old} is deprecated, use {new}", file=sys.stderr)
+
+
+class _DeprecatedStore(argparse.Action):
+    """Store like the new option, after a deprecation warning (for a hidden old spelling)."""
+
+    def __init__(self, option_strings, dest, new_name: str = "", **kwargs):
+        self.new_name = new_name
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        deprecation(str(option_string), self.new_name)
+        setattr(namespace, self.dest, values)
+
+
+def add_renamed_argument(parser: argparse.ArgumentParser, new: str, old: str, **kwargs) -> None:
+    """Option ``new`` and its hidden, deprecated old spelling ``old`` (still accepted, with a warning);
+    both set the same ``dest``."""
+    parser.add_argument(new, **kwargs)
+    dest = new.lstrip("-").replace("-", "_")
+    hidden = {k: v for k, v in kwargs.items() if k in ("type", "default", "choices", "dest")}
+    hidden.setdefault("dest", dest)
+    parser.add_argument(old, action=_DeprecatedStore, new_name=new, help=argparse.SUPPRESS, **hidden)
+
+
+def add_duration_argument(parser: argparse.ArgumentParser, help: str, default: float | None = None) -> None:
+    """``--duration-s`` (seconds, the one spelling of a duration on every command) and its hidden,
+    deprecated alias ``--duration``; both set ``args.duration_s``."""
+    add_renamed_argument(
+        parser, "--duration-s", "--duration", type=float, default=default, metavar="S", help=help
+    )
+
+
+class _InterfaceOrLegacyChannel(argparse.Action):
+    """``--bus`` of ``record`` / ``play``: a python-can interface name (as on every other command); any
+    other value is the old spelling of ``--channel`` (``--bus can0``, ``--bus virtual:x``): it is kept,
+    with a deprecation warning, and appended to the channels. Unambiguous as long as no channel is named
+    like a python-can interface (``socketcan``, ``virtual``, ``pcan``, ...)."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        text = str(values).strip()
+        if text in can.VALID_INTERFACES:
+            setattr(namespace, self.dest, text)
+            return
         try:
-            return parse_bus_spec(text, allow_routing=allow_routing)
+            parse_bus_spec(text, allow_routing=True)
         except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from None
+            raise argparse.ArgumentError(self, str(exc)) from None
+        deprecation(f"--bus {text} (a channel)", f"--channel {text}; --bus is the python-can interface")
+        channels = getattr(namespace, "channel", None) or []
+        namespace.channel = [*channels, text]
 
-    return convert
+
+def add_channel_arguments(parser: argparse.ArgumentParser, channel_help: str, metavar: str) -> None:
+    """``--bus IFACE`` and repeatable ``--channel SPEC`` for the trace commands (``record``, ``play``);
+    resolve them with :func:`channel_specs`."""
+    parser.add_argument(
+        "--bus",
+        action=_InterfaceOrLegacyChannel,
+        default=None,
+        metavar="IFACE",
+        help="python-can interface of every --channel without an IFACE: prefix (default "
+        f"{DEFAULT_INTERFACE}; socketcan, virtual, pcan, ...). The old spelling --bus CHANNEL still works "
+        "(deprecated)",
+    )
+    parser.add_argument(
+        "--channel", action="append", type=_channel_spec_arg, default=None, metavar=metavar, help=channel_help
+    )
+
+
+def channel_specs(args: argparse.Namespace) -> list[BusSpec]:
+    """The ``--channel`` values as bus specifications, on ``--bus`` where they name no interface.
+    Raises ValueError with the reason."""
+    interface = args.bus or DEFAULT_INTERFACE
+    return [
+        parse_bus_spec(text, allow_routing=True, default_interface=interface) for text in args.channel or []
+    ]
 
 
 def add_plant_arguments(parser: argparse.ArgumentParser) -> None:

@@ -68,7 +68,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--plot-dir", default=None, help="folder for the PNGs (default: next to the output)")
     parser.add_argument("--strict", action="store_true", help="exit 1 when the trace has any bad frame")
-    parser.add_argument("--progress", choices=("auto", "always", "never"), default="auto")
+    parser.add_argument(
+        "--progress",
+        choices=("auto", "always", "never"),
+        default="auto",
+        help="progress bar on stderr: auto draws it only on a terminal",
+    )
 
 
 def _setup(args: argparse.Namespace):

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil_gateway.commands.common import add_plant_arguments
+from hil_gateway.commands.common import add_duration_argument, add_plant_arguments
 
 HELP = "end-to-end HIL run: gateway service + plant emulator + perception stand-in; report into --out"
 
@@ -19,16 +19,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bus",
         default="virtual",
-        help="virtual (default: one process, no root) or a python-can interface, e.g. socketcan (2 procs)",
+        metavar="IFACE",
+        help="python-can interface: virtual (default: one process, no root) or e.g. socketcan (gateway "
+        "and plant as two processes)",
     )
     parser.add_argument("--channel", default=None, help="with --bus socketcan: the channel, e.g. vcan0")
-    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     parser.add_argument(
-        "--duration-s", type=float, default=None, help="mission time to run, s (default: scenario)"
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default="lockstep",
+        help="lockstep (default: gateway and plant advance together, as fast as the CPU allows) or "
+        "realtime (wall-clock control period)",
     )
-    parser.add_argument("--perception-latency-s", type=float, default=0.1)
-    parser.add_argument("--perception-range-m", type=float, default=None)
-    parser.add_argument("--no-plots", action="store_true")
+    add_duration_argument(parser, help="mission time to run, s (default: the scenario's)")
+    parser.add_argument(
+        "--perception-latency-s",
+        type=float,
+        default=0.1,
+        metavar="S",
+        help="delay of the perception stand-in's obstacle events, s (default 0.1)",
+    )
+    parser.add_argument(
+        "--perception-range-m",
+        type=float,
+        default=None,
+        metavar="M",
+        help="the stand-in reports an obstacle once it is this close, m (default: the scenario's)",
+    )
+    parser.add_argument(
+        "--no-plots", action="store_true", help="skip the PNG plots (metrics and traces only)"
+    )
     add_plant_arguments(parser)
 
 

@@ -22,7 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--bus",
         default="virtual",
-        help="virtual (default: one process, lockstep) or socketcan (the plant in a second process; "
+        metavar="IFACE",
+        help="python-can interface: virtual (default: one process, lockstep) or socketcan (the plant in a "
+        "second process; "
         "inside scripts/uml-run, with the emulator stop / kill rows)",
     )
     parser.add_argument("--channel", default="vcan0", help="with --bus socketcan: the channel (vcan0)")

@@ -37,17 +37,23 @@ HELP = "the demo's plant side (emulator, perception stand-in, scripted faults) a
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--scenario", required=True)
-    ap.add_argument("--bus", default="socketcan")
-    ap.add_argument("--channel", default="vcan0")
-    ap.add_argument("--clock", default="lockstep")
+    ap.add_argument("--scenario", required=True, help="scenario name or file (the gateway's)")
+    ap.add_argument(
+        "--bus", default="socketcan", metavar="IFACE", help="python-can interface (default socketcan)"
+    )
+    ap.add_argument("--channel", default="vcan0", help="the channel of both device groups (default vcan0)")
+    ap.add_argument("--clock", default="lockstep", help="lockstep (default) or realtime")
     ap.add_argument(
         "--zenoh-connect", default=None, help="tcp/127.0.0.1:PORT of the gateway (no zenoh if absent)"
     )
-    ap.add_argument("--perception-latency-s", type=float, default=0.1)
-    ap.add_argument("--perception-range-m", type=float, default=None)
+    ap.add_argument(
+        "--perception-latency-s", type=float, default=0.1, help="delay of the obstacle events, s (0.1)"
+    )
+    ap.add_argument("--perception-range-m", type=float, default=None, help="report range of the stand-in, m")
     ap.add_argument("--faults", default=None, help="JSON list of faults")
-    ap.add_argument("--report", type=Path, required=True)
+    ap.add_argument(
+        "--report", type=Path, required=True, help="JSON report of the plant side, written at exit"
+    )
     ap.add_argument("--ready-file", type=Path, default=None, help="touched once the plant listens")
     ap.add_argument(
         "--plant", default=None, help="plant profile name or file (default: DEFAULT_PLANT_PROFILE)"

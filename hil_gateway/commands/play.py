@@ -9,7 +9,7 @@ import threading
 
 import can
 
-from hil_gateway.commands.common import bus_spec_arg
+from hil_gateway.commands.common import add_channel_arguments, add_renamed_argument, channel_specs
 from hil_gateway.traces.play import Router, parse_id_filter, play
 from hil_gateway.traces.progress import Progress
 from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace
@@ -26,22 +26,28 @@ def _id_filter(text: str) -> set[int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("trace", help="trace file (.blf .asc .log .trc .csv ...; candump -l logs too)")
-    parser.add_argument(
-        "--bus",
-        action="append",
-        type=bus_spec_arg(allow_routing=True),
-        required=True,
-        metavar="[RECORDED=][IFACE:]CHANNEL",
-        help="target bus; with RECORDED= only the frames recorded on that channel go there "
-        "(e.g. --bus can0=socketcan:vcan0 --bus can1=socketcan:vcan1); without it, every frame",
+    add_channel_arguments(
+        parser,
+        metavar="[RECORDED=][IFACE:]CHANNEL[,key=value]",
+        channel_help="target channel (required; repeat once for a second one); with RECORDED= only the "
+        "frames recorded on that channel go there (e.g. --channel can0=vcan0 --channel can1=vcan1); "
+        "without it, every frame",
     )
     parser.add_argument("--speed", type=float, default=1.0, help="time scale: 2 plays twice as fast (> 0)")
     parser.add_argument(
         "--no-timing",
         action="store_true",
-        help="ignore timestamps: send back to back with --gap between frames",
+        help="ignore timestamps: send back to back with --gap-s between frames",
     )
-    parser.add_argument("--gap", type=float, default=0.0, help="with --no-timing: time between frames, s")
+    add_renamed_argument(
+        parser,
+        "--gap-s",
+        "--gap",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="with --no-timing: time between frames, s (default 0)",
+    )
     parser.add_argument(
         "--id",
         dest="ids",
@@ -94,10 +100,18 @@ def run(args: argparse.Namespace) -> int:
     if args.speed <= 0:
         print(f"play: --speed must be > 0, got {args.speed}", file=sys.stderr)
         return 2
-    if len(args.bus) > 2:
+    try:
+        specs = channel_specs(args)
+    except ValueError as exc:
+        print(f"play: {exc}", file=sys.stderr)
+        return 2
+    if not specs:
+        print("play: say where to play: --channel CHANNEL (up to two)", file=sys.stderr)
+        return 2
+    if len(specs) > 2:
         print("play: at most two target buses", file=sys.stderr)
         return 2
-    if sum(1 for spec in args.bus if spec.recorded is None) > 1:
+    if sum(1 for spec in specs if spec.recorded is None) > 1:
         print(
             "play: with two target buses, say which recorded channel goes where (RECORDED=...)",
             file=sys.stderr,
@@ -121,13 +135,13 @@ def run(args: argparse.Namespace) -> int:
     enabled = {"auto": None, "always": True, "never": False}[args.progress]
     buses: list[can.BusABC] = []
     try:
-        for spec in args.bus:
+        for spec in specs:
             try:
                 buses.append(spec.open())
             except (can.CanError, OSError, ValueError) as exc:
                 print(f"play: cannot open bus {spec}: {exc}", file=sys.stderr)
                 return 1
-        router = Router([(spec.recorded, bus) for spec, bus in zip(args.bus, buses, strict=True)])
+        router = Router([(spec.recorded, bus) for spec, bus in zip(specs, buses, strict=True)])
         progress = Progress(None, label="frames", enabled=enabled)
         if progress.enabled:
             progress.total = count_frames(args.trace)
@@ -142,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
                 speed=args.speed,
                 keep=make_filter(args.ids, args.exclude_ids, device_keep),
                 timing=not args.no_timing,
-                gap_s=args.gap,
+                gap_s=args.gap_s,
                 progress=progress,
                 should_stop=stop.is_set,
             )

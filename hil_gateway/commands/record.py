@@ -9,7 +9,7 @@ import threading
 
 import can
 
-from hil_gateway.commands.common import bus_spec_arg
+from hil_gateway.commands.common import add_channel_arguments, add_duration_argument, channel_specs
 from hil_gateway.traces.busmap import BusMap, Wire, dbc_files_of, gateway_sent_ids, wires_of_config
 from hil_gateway.traces.busspec import BusSpec
 from hil_gateway.traces.record import TraceRecorder, record, record_socketcan
@@ -19,18 +19,16 @@ HELP = "record every frame of one or two CAN buses into a trace (.blf .asc .log 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--bus",
-        action="append",
-        type=bus_spec_arg(allow_routing=True),
-        metavar="[BUS=][IFACE:]CHANNEL",
-        help="bus to record (repeat once for a second bus); default interface socketcan, e.g. can0, "
-        "drive=socketcan:vcan0, virtual:bench0, pcan:PCAN_USBBUS1,bitrate=1000000. BUS= names the "
-        "configured bus it is (for the trace's bus map; default: the bus whose configured channel it is)",
+    add_channel_arguments(
+        parser,
+        metavar="[BUS=][IFACE:]CHANNEL[,key=value]",
+        channel_help="channel to record (repeat once for a second one), e.g. can0, drive=vcan0, "
+        "virtual:bench0, pcan:PCAN_USBBUS1,bitrate=1000000. BUS= names the configured bus it is (for "
+        "the trace's bus map; default: the bus whose configured channel it is)",
     )
     parser.add_argument(
         "--config",
-        help="gateway.toml: without --bus, record every bus configured there ([can.buses.*], each wire "
+        help="gateway.toml: without --channel, record every bus configured there ([can.buses.*], each wire "
         "once); its bus names, node ids and DBC files go into the bus map (default: the shipped one)",
     )
     parser.add_argument("-o", "--output", required=True, help="trace file; its extension picks the format")
@@ -47,8 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="BYTES",
         help="socketcan: receive buffer to ask the kernel for, bytes (as candump -r; default: the system's)",
     )
-    parser.add_argument("--duration", type=float, default=None, help="stop after this long, s")
-    parser.add_argument("--count", type=int, default=None, help="stop after about this many frames")
+    add_duration_argument(parser, help="stop after this long, s (default: at Ctrl-C / SIGTERM)")
+    parser.add_argument(
+        "--count", type=int, default=None, metavar="N", help="stop after about this many frames"
+    )
 
 
 def _config_buses(cfg) -> list[BusSpec]:
@@ -74,7 +74,8 @@ def bus_map_for(specs: list[BusSpec], cfg, from_config: bool) -> tuple[BusMap, l
         if spec.recorded is not None:
             if spec.recorded not in cfg.buses:
                 raise ValueError(
-                    f"--bus {spec}: no configured bus {spec.recorded!r} (configured: {', '.join(cfg.buses)})"
+                    f"--channel {spec}: no configured bus {spec.recorded!r} "
+                    f"(configured: {', '.join(cfg.buses)})"
                 )
             names = list(cfg.aliases(spec.recorded))
         else:
@@ -82,7 +83,8 @@ def bus_map_for(specs: list[BusSpec], cfg, from_config: bool) -> tuple[BusMap, l
             if not names:
                 warnings.append(
                     f"channel {spec.channel} is no configured bus: the trace's bus map leaves it unnamed "
-                    f"(name it: --bus BUS={spec.interface}:{spec.channel}, BUS one of {', '.join(cfg.buses)})"
+                    f"(name it: --channel BUS={spec.interface}:{spec.channel}, "
+                    f"BUS one of {', '.join(cfg.buses)})"
                 )
         dbc = tuple(dict.fromkeys(f for n in names for f in dbc_files_of(cfg, n)))
         wires.append(Wire(None, tuple(names), dbc, spec.interface, spec.channel))
@@ -90,6 +92,7 @@ def bus_map_for(specs: list[BusSpec], cfg, from_config: bool) -> tuple[BusMap, l
 
 
 def run(args: argparse.Namespace) -> int:
+    from hil_gateway.can.buses import with_interface
     from hil_gateway.can.config import ConfigError, load_can_config
 
     try:
@@ -97,14 +100,20 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"record: {exc}", file=sys.stderr)
         return 2
-    from_config = not args.bus
+    from_config = not args.channel
     if from_config and args.config is None:
         print(
-            "record: say which bus to record: --bus CHANNEL (up to two) or --config gateway.toml",
+            "record: say which bus to record: --channel CHANNEL (up to two) or --config gateway.toml",
             file=sys.stderr,
         )
         return 2
-    specs = _config_buses(cfg) if from_config else list(args.bus)
+    try:
+        if from_config and args.bus:  # every configured bus, moved to the interface of --bus
+            cfg = with_interface(cfg, args.bus, None, prefix=None)
+        specs = _config_buses(cfg) if from_config else channel_specs(args)
+    except ValueError as exc:
+        print(f"record: {exc}", file=sys.stderr)
+        return 2
     if len(specs) > 2:
         print("record: at most two buses", file=sys.stderr)
         return 2
@@ -140,9 +149,11 @@ def run(args: argparse.Namespace) -> int:
         print(f"recording {names} into {args.output} (Ctrl-C to stop)", file=sys.stderr)
         try:
             if reader is not None:
-                n = record_socketcan(reader, recorder, stop, duration_s=args.duration, max_frames=args.count)
+                n = record_socketcan(
+                    reader, recorder, stop, duration_s=args.duration_s, max_frames=args.count
+                )
             else:
-                n = record(buses, recorder, stop, duration_s=args.duration, max_frames=args.count)
+                n = record(buses, recorder, stop, duration_s=args.duration_s, max_frames=args.count)
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)

@@ -57,7 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--max-cycles", type=int, default=None, help="replay only the first N cycles")
     parser.add_argument("--json", dest="json_out", help="also write the per-signal result as JSON here")
-    parser.add_argument("--progress", choices=("auto", "always", "never"), default="auto")
+    parser.add_argument(
+        "--progress",
+        choices=("auto", "always", "never"),
+        default="auto",
+        help="progress bar on stderr: auto draws it only on a terminal",
+    )
 
 
 def _run_info(trace: pathlib.Path) -> dict:

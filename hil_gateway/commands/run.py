@@ -8,6 +8,8 @@ import sys
 from contextlib import ExitStack
 from pathlib import Path
 
+from hil_gateway.commands.common import add_duration_argument
+
 HELP = "run the gateway service (MPC over CAN, obstacle events and status over zenoh) until SIGINT/SIGTERM"
 
 
@@ -18,10 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--clock", choices=("realtime", "lockstep"), default=None, help="override [service] clock"
     )
     parser.add_argument(
-        "--bus", default=None, help="put every bus on this python-can interface (e.g. socketcan)"
+        "--bus",
+        default=None,
+        metavar="IFACE",
+        help="put every bus on this python-can interface (e.g. socketcan)",
     )
     parser.add_argument("--channel", default=None, help="with --bus: the channel for every bus (e.g. vcan0)")
-    parser.add_argument("--duration-s", type=float, default=None, help="shut down after this mission time, s")
+    add_duration_argument(parser, help="shut down after this mission time, s (default: run until stopped)")
     parser.add_argument(
         "--no-zenoh", action="store_true", help="run without zenoh (no perception, no status)"
     )

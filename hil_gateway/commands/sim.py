@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from hil_gateway.commands.common import add_plant_arguments
+from hil_gateway.commands.common import add_duration_argument, add_plant_arguments
 
 HELP = "closed-loop simulation of a scenario without CAN (metrics.json + plots)"
 
@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--controller", choices=("no1", "no2"), help="override the scenario's controller")
     parser.add_argument("--solver", choices=("rti", "ipopt"), default="rti", help="MPC solver (default rti)")
-    parser.add_argument("--duration", type=float, help="simulated time, s (default: the scenario's)")
+    add_duration_argument(parser, help="simulated time, s (default: the scenario's)")
     parser.add_argument("--robot", type=Path, help="robot parameter file (default: shipped robot.toml)")
     parser.add_argument("--no-horizon-cut", action="store_true", help="disable the eq 13 horizon cut")
     parser.add_argument("--no-plots", action="store_true", help="write metrics.json only")
@@ -49,8 +49,8 @@ def run(args: argparse.Namespace) -> int:
     if args.seed < 0:
         print("hil-gateway sim: --seed must be >= 0", file=sys.stderr)
         return 2
-    if args.duration is not None and not args.duration > 0:
-        print("hil-gateway sim: --duration must be > 0", file=sys.stderr)
+    if args.duration_s is not None and not args.duration_s > 0:
+        print("hil-gateway sim: --duration-s must be > 0", file=sys.stderr)
         return 2
     cfg = ControllerConfig.preset(
         args.controller or scenario.controller, solver=args.solver, horizon_cut=not args.no_horizon_cut
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         scenario,
         params,
         cfg,
-        duration_s=args.duration,
+        duration_s=args.duration_s,
         plant_params=plant_params,
         plant_surface=args.plant_surface,
         plant=plant,

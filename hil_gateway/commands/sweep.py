@@ -16,6 +16,8 @@ import signal
 import sys
 from pathlib import Path
 
+from hil_gateway.commands.common import add_duration_argument
+
 HELP = "campaign of closed-loop runs (plant draws x seeds x settings grid) on a local pool or Ray"
 
 
@@ -41,7 +43,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("sim", "demo"), help="closed-loop sim or lockstep demo over CAN")
     parser.add_argument("--controller", choices=("no1", "no2"), help="controller preset for every scenario")
     parser.add_argument("--solver", choices=("rti", "ipopt"), help="MPC solver")
-    parser.add_argument("--duration", type=float, help="simulated time per run, s")
+    add_duration_argument(
+        parser, help="simulated time per run, s (default: the sweep file's, else the scenario's)"
+    )
     parser.add_argument("--engine", choices=("local", "ray"), default="local", help="where runs execute")
     parser.add_argument(
         "--address", help="ray: cluster address (auto, HOST:PORT, ray://HOST:10001); default: a local Ray"
@@ -104,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
             mode=args.mode,
             controller=args.controller,
             solver=args.solver,
-            duration_s=args.duration,
+            duration_s=args.duration_s,
         )
         engine = make_engine(
             args.engine, workers=args.workers, address=args.address, ship_code=args.ship_code

@@ -48,8 +48,11 @@ def _value(text: str) -> object:
         return text
 
 
-def parse_bus_spec(text: str, allow_routing: bool = False) -> BusSpec:
-    """Parse one ``--bus`` value (see module docstring). Raises ValueError with the reason."""
+def parse_bus_spec(
+    text: str, allow_routing: bool = False, default_interface: str = DEFAULT_INTERFACE
+) -> BusSpec:
+    """Parse one ``--channel`` value (see module docstring; ``default_interface`` where it names none).
+    Raises ValueError with the reason."""
     spec = text.strip()
     if not spec:
         raise ValueError("empty bus specification")
@@ -65,7 +68,7 @@ def parse_bus_spec(text: str, allow_routing: bool = False) -> BusSpec:
     if ":" in main:
         interface, channel = main.split(":", 1)
     else:
-        interface, channel = DEFAULT_INTERFACE, main
+        interface, channel = default_interface, main
     if not interface or not channel:
         raise ValueError(f"{text!r}: expected [INTERFACE:]CHANNEL, e.g. socketcan:can0")
     if interface not in can.VALID_INTERFACES:

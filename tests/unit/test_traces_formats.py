@@ -229,7 +229,7 @@ def test_a_corrupt_trace_fails_with_one_clear_line(tmp_path, suffix):
             lines[k] = text[:-2] + "ZZ\n"
         bad.write_text("".join(lines))
     decode = ["decode", str(bad), "-o", str(tmp_path / "s.csv"), "--progress", "never"]
-    for argv in (decode, ["play", str(bad), "--bus", "virtual:x"]):
+    for argv in (decode, ["play", str(bad), "--channel", "virtual:x"]):
         rc, err = _one_line_failure(argv)
         assert rc != 0, (suffix, argv)
         assert "Traceback" not in err, err
@@ -246,7 +246,7 @@ def test_mf4_without_asammdf_fails_with_one_clear_line(tmp_path):
     trace.write_bytes(b"MDF     4.10    ")
     for argv in (
         ["decode", str(trace), "--progress", "never"],
-        ["record", "--bus", "virtual:mf4x", "-o", str(tmp_path / "y.mf4"), "--duration", "0.1"],
+        ["record", "--channel", "virtual:mf4x", "-o", str(tmp_path / "y.mf4"), "--duration-s", "0.1"],
     ):
         run = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=120)
         assert run.returncode == 2, run.stderr

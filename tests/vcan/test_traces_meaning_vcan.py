@@ -199,7 +199,7 @@ def test_cantools_decodes_every_classic_frame_and_the_reassembled_inspvacmp(demo
 
 def _record(out: Path, *extra: str) -> subprocess.Popen:
     return subprocess.Popen(
-        [*HIL, "record", "--bus", "drive=socketcan:vcan0", "-o", str(out), *extra],
+        [*HIL, "record", "--channel", "drive=socketcan:vcan0", "-o", str(out), *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -366,7 +366,7 @@ def test_play_timing_against_canplayer(demo_dir, tmp_path, vcan1):
     results = {}
     players = {
         "canplayer": [_tool("canplayer"), "-I", str(trace), "vcan1=vcan0"],
-        "hil-gateway play": [*HIL, "play", str(trace), "--bus", "socketcan:vcan1", "--progress", "never"],
+        "hil-gateway play": [*HIL, "play", str(trace), "--channel", "socketcan:vcan1", "--progress", "never"],
     }
     for name, cmd in players.items():
         received = _receive_with_candump(cmd, tmp_path / name.replace(" ", "_"))

@@ -90,7 +90,7 @@ def test_play_reproduces_inter_frame_timing(tmp_path, vcan0, speed):
                 *HIL,
                 "play",
                 str(trace),
-                "--bus",
+                "--channel",
                 f"socketcan:{vcan0}",
                 "--speed",
                 str(speed),
@@ -221,7 +221,7 @@ def test_decode_reads_candump_l_and_can_logger_files(tmp_path, vcan0):
 def test_record_two_vcan_buses_with_kernel_timestamps(tmp_path, vcan0, vcan1):
     out = tmp_path / "two.blf"
     rec = subprocess.Popen(
-        [*HIL, "record", "--bus", vcan0, "--bus", f"socketcan:{vcan1}", "-o", str(out)],
+        [*HIL, "record", "--channel", vcan0, "--channel", f"socketcan:{vcan1}", "-o", str(out)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
