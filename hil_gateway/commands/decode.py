@@ -26,7 +26,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "trace", help="trace file; candump -l logs (.log) and python-can can.logger files too"
     )
-    parser.add_argument("-o", "--output", help="signals CSV (long format: one row per signal per message)")
+    parser.add_argument(
+        "-o",
+        "--output",
+        help="signals file: .csv (long format: one row per signal per message) or .mcap (one topic "
+        "/can/BUS/DEVICE/KIND per message kind, JSON, for Foxglove)",
+    )
     parser.add_argument(
         "--bad",
         help="bad-frames CSV (default: <output stem>.bad.csv next to the output; without -o: stderr list)",
@@ -116,6 +121,7 @@ def _setup(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     from hil_gateway.can.config import ConfigError
     from hil_gateway.traces.decode import TraceDecoder, decode_trace, mismatch_share, plot_series
+    from hil_gateway.traces.mcap_writer import McapSignalWriter
 
     try:
         codec, channel_map, mapping = _setup(args)
@@ -128,8 +134,14 @@ def run(args: argparse.Namespace) -> int:
     enabled = {"auto": None, "always": True, "never": False}[args.progress]
     progress = Progress(None, label="frames", enabled=enabled)
     decoder = TraceDecoder(codec, channel_map)
-    sig_file = open(out, "w", newline="") if out else None  # noqa: SIM115
-    bad_file = open(bad_path, "w", newline="") if bad_path else None  # noqa: SIM115
+    to_mcap = out is not None and out.suffix.lower() == ".mcap"
+    try:
+        mcap_out = McapSignalWriter(out) if to_mcap else None
+        sig_file = open(out, "w", newline="") if out and not to_mcap else None  # noqa: SIM115
+        bad_file = open(bad_path, "w", newline="") if bad_path else None  # noqa: SIM115
+    except OSError as exc:
+        print(f"decode: {exc}", file=sys.stderr)
+        return 2
     try:
         if progress.enabled:
             progress.total = count_frames(args.trace)
@@ -140,13 +152,14 @@ def run(args: argparse.Namespace) -> int:
             bad_file if bad_file is not None else sys.stderr,
             plot_patterns=args.plot,
             progress=progress,
+            messages_out=mcap_out,
         )
     except TraceError as exc:
         progress.close()
         print(f"decode: {exc}", file=sys.stderr)
         return 1
     finally:
-        for f in (sig_file, bad_file):
+        for f in (sig_file, bad_file, mcap_out):
             if f is not None:
                 f.close()
     progress.close()

@@ -37,6 +37,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--zenoh-listen", default=None, help="override the zenoh listen endpoint (tcp/IP:PORT)"
     )
     parser.add_argument("--summary", type=Path, default=None, help="write a JSON summary of the run here")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write the run's telemetry here: DIR/telemetry.mcap (Foxglove) and DIR/telemetry.csv "
+        "(PlotJuggler), one record per cycle (default: none)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -47,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
     from hil_gateway.perception.zenoh_link import ZenohConfigError
     from hil_gateway.rt import RtError, apply_rt, freeze_gc
     from hil_gateway.service.runner import make_scheduler, open_service, serve
+    from hil_gateway.traces.telemetry import Telemetry
     from hil_gateway.world.scenario import load_scenario
 
     try:
@@ -81,6 +90,14 @@ def run(args: argparse.Namespace) -> int:
             buses = ", ".join(f"{n}={b.interface}:{b.channel}" for n, b in can_cfg.buses.items())
             print(f"hil-gateway run: cannot open the CAN buses ({buses}) or zenoh: {exc}", file=sys.stderr)
             return 2
+        if args.out is not None:  # the cycle records -> MCAP + wide CSV, written off the control thread
+            try:
+                telemetry = Telemetry(args.out, scenario)
+            except OSError as exc:
+                print(f"hil-gateway run: cannot write the telemetry into {args.out}: {exc}", file=sys.stderr)
+                return 2
+            stack.callback(telemetry.close)
+            gw.add_hook(telemetry)
         # real-time knobs of the control thread, each reported; fatal only with [rt] required = true
         try:
             for line in apply_rt(rt_cfg).lines():

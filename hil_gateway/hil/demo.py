@@ -8,8 +8,9 @@ on the given channel. ``clock="realtime"``: wall-clock periods (embedded: the em
 
 Output: DIR/metrics.json (the sim's keys plus deadline_misses, frame_errors, collisions, safe_stops, ...),
 the controller report's PNG plots, DIR/can_trace.log (candump -L format, via hil_gateway.traces),
-DIR/obstacle_events.jsonl (every obstacle event the gateway accepted, with its cycle; for replay-check)
-and DIR/plant.json (what the plant saw).
+DIR/obstacle_events.jsonl (every obstacle event the gateway accepted, with its cycle; for replay-check),
+DIR/telemetry.mcap + DIR/telemetry.csv (Foxglove / PlotJuggler, hil_gateway.traces.telemetry) and
+DIR/plant.json (what the plant saw).
 """
 
 from __future__ import annotations
@@ -73,6 +74,8 @@ class DemoOptions:
             None: the scenario's preset.
         plant: plant profile name or file (None: ``DEFAULT_PLANT_PROFILE``).
         seed: seed of the plant's random models.
+        telemetry: write DIR/telemetry.mcap (Foxglove) and DIR/telemetry.csv (PlotJuggler) from the
+            cycle records (hil_gateway.traces.telemetry).
     """
 
     scenario: str = "test4"
@@ -93,6 +96,7 @@ class DemoOptions:
     controller: ControllerConfig | None = None
     plant: str | None = None
     seed: int = 0
+    telemetry: bool = True
 
 
 def free_tcp_port() -> int:
@@ -313,6 +317,13 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             gw.add_hook(events_log)
         cycle_log = CycleLog()
         gw.add_hook(cycle_log)
+        telemetry = None
+        if opts.telemetry:  # MCAP for Foxglove, wide CSV for PlotJuggler (docs/traces.md, "Telemetry")
+            from hil_gateway.traces.telemetry import Telemetry
+
+            telemetry = Telemetry(out, scenario)
+            stack.callback(telemetry.close)
+            gw.add_hook(telemetry)
         # let zenoh connect and the perception token propagate before the first cycle
         t_end = time.monotonic() + 5.0
         while time.monotonic() < t_end:
@@ -353,6 +364,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             return g.mission_t_s >= duration - 1e-9
 
         res = run_loop(gw, sched, done=done)
+        if telemetry is not None:
+            telemetry.close()
         if side is not None:
             emu_stop.set()
             if emu_thread is not None:
@@ -401,6 +414,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             "trace": TRACE_NAME if opts.trace else None,
             "obstacle_events_file": events_log.path.name if events_log is not None else None,
             "obstacle_events_recorded": int(events_log.written) if events_log is not None else 0,
+            "telemetry": telemetry.summary() if telemetry is not None else None,
             "plant": plant_report.plant or plant.summary(opts.seed),
             "errors_measured_on": "plant" if true_pose else "estimate",
             "cycle_late_ms": {k: v for k, v in sched_stats.items() if k.startswith("late")},

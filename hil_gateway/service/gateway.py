@@ -250,6 +250,7 @@ class Gateway:
         fields = status_frame_fields(state.command, self.last_command, running)
         mode_name = status_mode(mode, self.master.all_enabled, self.supervisor.stop_reasons)
         self.commands.send(state.torque_nm, mode_name, fields)
+        state.note_outputs(self.commands.cyl_target_m, self.feedback.cyl_pos_m, self.codec.errors)
         self.pump()
         if state.last_feedback_wall_s is not None:
             state.feedback_to_command_s = time.perf_counter() - state.last_feedback_wall_s

@@ -59,6 +59,10 @@ class CycleRecord:
         obstacle_rejects: reasons of the obstacle messages rejected since the previous record.
         deadline_misses: the scheduler's deadline misses so far (``CycleTick.deadline_misses``).
         late_s: how late the cycle started after its deadline, s.
+        cylinder_target_m: (4, 6) cylinder position set-points sent this cycle, m (leg i-1, cylinder
+            j-1; nan until known).
+        cylinder_position_m: (4, 6) cylinder positions the feedback reported, m (nan until reported).
+        frame_errors: the codec's bad-frame counts so far, per reason (decode_error, bad_crc, ...).
     """
 
     cycle: int
@@ -82,6 +86,9 @@ class CycleRecord:
     obstacle_rejects: tuple[str, ...] = ()
     deadline_misses: int = 0
     late_s: float = 0.0
+    cylinder_target_m: np.ndarray = field(default_factory=lambda: np.full((4, 6), np.nan))
+    cylinder_position_m: np.ndarray = field(default_factory=lambda: np.full((4, 6), np.nan))
+    frame_errors: dict[str, int] = field(default_factory=dict)
 
 
 CycleHook = Callable[[CycleRecord], None]
@@ -99,6 +106,17 @@ class CycleState:
     command: ControlCommand | None = None
     torque_nm: np.ndarray = field(default_factory=lambda: np.zeros(4))
     feedback_to_command_s: float | None = None
+    cylinder_target_m: np.ndarray | None = None
+    cylinder_position_m: np.ndarray | None = None
+    frame_errors: dict[str, int] = field(default_factory=dict)
+
+    def note_outputs(
+        self, cylinder_target_m: np.ndarray | None, cylinder_position_m: np.ndarray, frame_errors: dict
+    ) -> None:
+        """What the cycle sent and read, for the record: cylinder set-points and positions (4, 6), m, and
+        the bad-frame counts per reason (copied at ``freeze``)."""
+        self.cylinder_target_m, self.cylinder_position_m = cylinder_target_m, cylinder_position_m
+        self.frame_errors = frame_errors
 
     def freeze(
         self,
@@ -134,4 +152,12 @@ class CycleState:
             obstacle_rejects=tuple(rejects),
             deadline_misses=tick.deadline_misses,
             late_s=tick.late_s,
+            cylinder_target_m=_copy_46(self.cylinder_target_m),
+            cylinder_position_m=_copy_46(self.cylinder_position_m),
+            frame_errors={str(k): int(v) for k, v in self.frame_errors.items()},
         )
+
+
+def _copy_46(a: np.ndarray | None) -> np.ndarray:
+    """A (4, 6) float copy (nan when unknown)."""
+    return np.full((4, 6), np.nan) if a is None else np.array(a, dtype=float).reshape(4, 6)

@@ -242,8 +242,10 @@ def decode_trace(
     bad_out: TextIO | None,
     plot_patterns: list[str] | None = None,
     progress=None,
+    messages_out=None,
 ) -> dict[str, dict[tuple[str, str], Series]]:
-    """Decode every frame; write signal rows and bad-frame rows as CSV; collect series for ``plot_patterns``.
+    """Decode every frame; write signal rows and bad-frame rows as CSV; collect series for ``plot_patterns``;
+    hand each decoded message to ``messages_out.add(bus, decoded)`` when given (the MCAP output).
 
     Returns {pattern: {(device, kind): Series}} with times relative to the first frame of the trace, s.
     """
@@ -268,6 +270,8 @@ def decode_trace(
             continue
         if sig_writer:
             sig_writer.writerows(signal_rows(msg, bus, decoded))
+        if messages_out is not None:
+            messages_out.add(bus, decoded)
         for pattern in patterns:
             for name, value in decoded.signals.items():
                 if isinstance(value, str) or not matches(pattern, decoded.device, name):
