@@ -49,6 +49,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-plots", action="store_true", help="skip the PNG plots (metrics and traces only)"
     )
+    parser.add_argument(
+        "--no-telemetry",
+        action="store_true",
+        help="skip telemetry.mcap (Foxglove) and telemetry.csv (PlotJuggler)",
+    )
     add_plant_arguments(parser)
 
 
@@ -66,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         perception_latency_s=args.perception_latency_s,
         perception_range_m=args.perception_range_m,
         plots=not args.no_plots,
+        telemetry=not args.no_telemetry,
         plant=args.plant,
         seed=args.seed,
     )

@@ -143,6 +143,7 @@ def _run(task: RunTask, out: Path) -> dict[str, Any]:
                 duration_s=task.duration_s,
                 plots=task.plots,
                 trace=False,
+                telemetry=task.plots,  # MCAP + wide CSV only where the run's pictures are wanted too
                 controller=cfg,
             )
         )
