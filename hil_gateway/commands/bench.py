@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-cycle", action="store_true", help="skip the gateway cycle benchmark (a recorded demo replayed)"
     )
     parser.add_argument(
-        "--cycle-duration-s", type=float, default=12.0, help="mission time of the recorded demo, s (12)"
+        "--cycle-mission-s", type=float, default=12.0, help="mission time of the demo recorded for it, s (12)"
     )
 
 
@@ -99,8 +99,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_cycle and not args.event_figure_only:
         from hil_gateway.hil.cycle_bench import gateway_cycle_benchmark
 
-        print(f"\ngateway cycle: a {args.cycle_duration_s:g} s lockstep demo of {scenario.name} replayed ...")
-        cyc = gateway_cycle_benchmark(scenario.name, args.cycle_duration_s)
+        print(f"\ngateway cycle: a {args.cycle_mission_s:g} s lockstep demo of {scenario.name} replayed ...")
+        cyc = gateway_cycle_benchmark(scenario.name, args.cycle_mission_s)
         out["cycle"] = cyc
         print(
             f"gateway cycle ({cyc['controller']}, {cyc['cycles']} cycles, "
