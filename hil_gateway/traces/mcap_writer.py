@@ -285,7 +285,26 @@ GROUND_TRUTH = {"r": 0.6, "g": 0.6, "b": 0.6, "a": 0.4}
 PATH_COLOR = {"r": 0.2, "g": 0.6, "b": 1.0, "a": 1.0}
 
 
-class McapTelemetryWriter:
+class _McapFile:
+    """An MCAP file being written: opened and started here, finished by ``close()`` (idempotent)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._file = self.path.open("wb")
+        self._writer = Writer(self._file)
+        self._writer.start(profile="", library=f"hil-gateway {__version__}")
+        self._closed = False
+
+    def close(self) -> None:
+        """Finish the file (summary, index). Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        self._file.close()
+
+
+class McapTelemetryWriter(_McapFile):
     """Writes the run's MCAP: ``add(record)`` per cycle, ``close()`` at the end (summary and index).
 
     Args:
@@ -294,12 +313,9 @@ class McapTelemetryWriter:
     """
 
     def __init__(self, path: Path, scenario: Scenario) -> None:
-        self.path = Path(path)
+        super().__init__(path)
         self.scenario = scenario
         self.origin = EnuOrigin(*scenario.origin)
-        self._file = self.path.open("wb")
-        self._writer = Writer(self._file)
-        self._writer.start(profile="", library=f"hil-gateway {__version__}")
         schema_ids = {
             name: self._writer.register_schema(name=name, encoding="jsonschema", data=json.dumps(s).encode())
             for name, s in SCHEMAS.items()
@@ -312,7 +328,6 @@ class McapTelemetryWriter:
         }
         self.messages: dict[str, int] = dict.fromkeys(TOPICS, 0)
         self._started = False
-        self._closed = False
 
     def _put(self, topic: str, t_s: float, msg: dict[str, Any]) -> None:
         ns = max(0, round(t_s * 1e9))
@@ -462,14 +477,6 @@ class McapTelemetryWriter:
             },
         )
 
-    def close(self) -> None:
-        """Finish the file (summary, index). Idempotent."""
-        if self._closed:
-            return
-        self._closed = True
-        self._writer.finish()
-        self._file.close()
-
 
 def _json_type(value: object) -> str:
     if isinstance(value, bool):
@@ -489,19 +496,15 @@ def _json_value(value: object) -> object:
     return str(value)
 
 
-class McapSignalWriter:
+class McapSignalWriter(_McapFile):
     """``hil-gateway decode -o out.mcap``: each decoded message as JSON on ``/can/<bus>/<device>/<kind>``
     (log time = the frame's timestamp), its signals by name in SI units, a JSON schema per topic from
     the first message's signals (``hil_gateway.can.<kind>``)."""
 
     def __init__(self, path: Path) -> None:
-        self.path = Path(path)
-        self._file = self.path.open("wb")
-        self._writer = Writer(self._file)
-        self._writer.start(profile="", library=f"hil-gateway {__version__}")
+        super().__init__(path)
         self._channels: dict[str, int] = {}
         self.messages = 0
-        self._closed = False
 
     def _channel(self, topic: str, kind: str, signals: dict[str, object]) -> int:
         if topic not in self._channels:
@@ -526,11 +529,3 @@ class McapSignalWriter:
         data = json.dumps(msg, allow_nan=False, separators=(",", ":")).encode()
         self._writer.add_message(channel, log_time=ns, data=data, publish_time=ns)
         self.messages += 1
-
-    def close(self) -> None:
-        """Finish the file (summary, index). Idempotent."""
-        if self._closed:
-            return
-        self._closed = True
-        self._writer.finish()
-        self._file.close()
