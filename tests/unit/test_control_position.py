@@ -243,13 +243,14 @@ def test_start_from_rest_with_a_lateral_offset_tracks_within_test1_bounds_5_s_la
     ex, ey, eyaw = _max_errors(a, 5.0, 12.0)
     assert ex <= TEST1_BOUNDS[0] and ey <= TEST1_BOUNDS[1] and eyaw <= TEST1_BOUNDS[2], (ex, ey, eyaw)
     assert res.metrics["max_abs_slip"] < 0.1 and res.metrics["fallbacks"] == 0
-    # the default plant (drive lag, INS errors, estimator): the same tracking bounds 5 s later; the start
-    # itself spins the wheels briefly (measured: |slip| above 5 % for 0.16 s at 0.07 m/s while torque
-    # vectoring corrects the 0.1 m offset; a known limitation, README "Open"): no worse than that
+    # the default plant (drive lag, INS errors, estimator): the same tracking bounds 5 s later, and the
+    # start no longer spins a wheel (measured: peak slip 8-9 % on seeds 0-2; before the slip band narrowed
+    # with speed, above 10 % for 0.16 s)
     res = run_closed_loop(sc, PARAMS, duration_s=12.0, initial_state=init, plant="bitnaza", seed=0)
     ex, ey, eyaw = _max_errors(res.log.arrays(), 5.0, 12.0)
     assert ex <= TEST1_BOUNDS[0] and ey <= TEST1_BOUNDS[1] and eyaw <= TEST1_BOUNDS[2], (ex, ey, eyaw)
-    assert res.metrics["slip_over_bound_s"] <= 0.3 and res.metrics["fallbacks"] == 0
+    assert res.metrics["slip_over_bound_s"] == 0.0 and res.metrics["max_abs_slip"] < 0.1
+    assert res.metrics["fallbacks"] == 0
 
 
 @pytest.mark.slow
