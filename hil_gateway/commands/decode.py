@@ -145,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if progress.enabled:
             progress.total = count_frames(args.trace)
+        marks: dict[str, float] = {}
         series = decode_trace(
             read_trace(args.trace),
             decoder,
@@ -153,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
             plot_patterns=args.plot,
             progress=progress,
             messages_out=mcap_out,
+            marks=marks,
         )
     except TraceError as exc:
         progress.close()
@@ -179,9 +181,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"signals -> {out}")
     if bad_path:
         print(f"bad frames -> {bad_path}")
+    unmatched = [p for p, lines in series.items() if not lines]
     if args.plot:
-        for path in plot_series(series, plot_dir):
+        for path in plot_series(series, plot_dir, mission_start_s=marks.get("mission_start_s")):
             print(f"plot -> {path}")
+    for pattern in unmatched:
+        print(
+            f"decode: --plot {pattern}: no numeric signal in the trace matches (SIGNAL or DEVICE.SIGNAL, "
+            "e.g. torque_nm, drive1.velocity_radps; see the signals CSV for the names): no plot",
+            file=sys.stderr,
+        )
     n_mismatch, share = mismatch_share(st)
     if n_mismatch:
         print(
@@ -197,5 +206,7 @@ def run(args: argparse.Namespace) -> int:
             )
             return 1
     if args.strict and st.bad:
+        return 1
+    if unmatched:
         return 1
     return 0

@@ -215,7 +215,12 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         controller = EventMpcController(ctl_cfg, load_robot_params(), scenario)
     ctl_name = opts.controller.name if opts.controller is not None else scenario.controller
     ctl_solver = opts.controller.solver if opts.controller is not None else "rti"
-    runlog = RunLog(scenario=scenario.name, controller=ctl_name, solver=ctl_solver)
+    runlog = RunLog(
+        scenario=scenario.name,
+        controller=ctl_name,
+        solver=ctl_solver,
+        wheel_radius_m=load_robot_params().wheel_radius_m,
+    )
     plant_report = PlantReport()
     wall0 = time.monotonic()
     with ExitStack() as stack:

@@ -46,6 +46,7 @@ class RunLog:
     solver: str = ""
     rows: list = field(default_factory=list)
     extra: dict = field(default_factory=dict)
+    wheel_radius_m: float | None = None  # for the rim speeds of wheels.png (None: wheel speeds in rad/s)
 
     def add(
         self,
@@ -256,9 +257,11 @@ def write_metrics(metrics: dict, out_dir: Path) -> Path:
 
 
 def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> list[Path]:
-    """PNG plots: tracking.png (X, Y, yaw and their errors, like the paper's Figs 6-8, 10),
-    path.png (XY, with the scenario's obstacles if ``scenario`` is given), solve_time.png (per-cycle
-    solve time, Fig 9), gamma.png (Gamma(t), track, raise).
+    """PNG plots, all on mission time: tracking.png (X, Y, yaw and their errors, like the paper's Figs 6-8,
+    10), path.png (XY with the wheels' tracks at +-d/2, the scenario's obstacles if ``scenario`` is given;
+    a lane change gets a stretched Y axis, said in the title), solve_time.png (per-cycle solve time with
+    the period as budget line, and its distribution: Fig 9), wheels.png (per-wheel torque and rim speed,
+    slip), gamma.png (Gamma(t), track, raise).
     """
     import matplotlib
 
@@ -303,25 +306,82 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
             corners.append((X - np.sin(psi) * off, Y + np.cos(psi) * off))
         ax.fill(*zip(*corners, strict=True), color="tab:red", alpha=0.6)
         ax.annotate(f"{ob.id} ({ob.width_m:g} x {ob.height_m:g} m)", corners[2], fontsize=7)
+    # the wheels' tracks: the contact lines at +-d/2 beside the robot's centre (the footprint's width)
+    half = 0.5 * np.where(np.isfinite(a["track_actual_m"]), a["track_actual_m"], a["track_m"])
+    sn, cs = np.sin(a["x"][:, 2]), np.cos(a["x"][:, 2])
+    for side, lab in ((1.0, "wheel tracks (+-d/2)"), (-1.0, None)):
+        ax.plot(
+            a["x"][:, 0] - side * sn * half, a["x"][:, 1] + side * cs * half, color="0.6", lw=0.8, label=lab
+        )
     ax.set_xlabel("X [m]")
     ax.set_ylabel("Y [m]")
-    ax.axis("equal")
-    ax.legend()
+    xs = np.concatenate([a["x"][:, 0], a["x_ref"][:, 0]])
+    ys = np.concatenate([a["x"][:, 1], a["x_ref"][:, 1]])
+    span_x = float(np.nanmax(xs) - np.nanmin(xs)) if len(xs) else 0.0
+    span_y = float(np.nanmax(ys) - np.nanmin(ys)) if len(ys) else 0.0
+    if span_y >= 0.25 * span_x:
+        ax.axis("equal")  # a 2-D path (curves, the route): true shape
+    else:  # a lane change over tens of metres: Y stretched to the data, said in the title
+        pad = max(0.5, 0.1 * span_y) + float(np.nanmax(half)) if len(half) else 0.5
+        ax.set_ylim(float(np.nanmin(ys)) - pad, float(np.nanmax(ys)) + pad)
+        title = f"{title}; Y axis stretched"
+    ax.legend(fontsize=8)
     ax.set_title(f"Path: {title}")
     ax.grid(True, alpha=0.3)
     paths.append(_save(fig, out_dir / "path.png", plt))
+    title = title.removesuffix("; Y axis stretched")
 
-    fig, ax = plt.subplots(figsize=(10, 4))
+    fig, (ax, axh) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [3, 1]})
     ok = a["solver_ok"].astype(bool)
-    ax.plot(t, a["solve_s"] * 1e3, "b.", ms=2, label="solve time per cycle")
+    solve_ms = a["solve_s"] * 1e3
+    period_ms = 1e3 * float(np.median(np.diff(t))) if len(t) > 1 else math.nan
+    ax.plot(t, solve_ms, "b.", ms=2, label="solve time per cycle")
     if np.any(~ok):
-        ax.plot(t[~ok], a["solve_s"][~ok] * 1e3, "rx", label="fallback (shifted previous solution)")
+        ax.plot(t[~ok], solve_ms[~ok], "rx", label="fallback (shifted previous solution)")
+    if math.isfinite(period_ms):
+        ax.axhline(period_ms, color="r", ls="--", lw=1)
+        axh.axvline(period_ms, color="r", ls="--", lw=1)
+        ax.text(t[0], period_ms, f" budget: {period_ms:.0f} ms period", color="r", va="bottom", fontsize=8)
     ax.set_xlabel("t [s]")
     ax.set_ylabel("solve time [ms]")
     ax.set_title(f"Controller time per cycle: {title}")
-    ax.legend()
+    ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
+    finite = solve_ms[np.isfinite(solve_ms)]
+    if len(finite):
+        axh.hist(finite, bins=40, color="tab:blue")
+        p50, p99 = np.percentile(finite, [50, 99])
+        axh.set_title(f"p50 {p50:.2f} ms, p99 {p99:.2f} ms, max {np.max(finite):.2f} ms", fontsize=9)
+    axh.set_xlabel("solve time [ms]")
+    axh.set_ylabel("cycles")
+    axh.grid(True, alpha=0.3)
+    fig.tight_layout()
     paths.append(_save(fig, out_dir / "solve_time.png", plt))
+
+    # per wheel: torque, wheel speed against the body's speed, slip
+    fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
+    r_w = log.wheel_radius_m
+    for i in range(4):
+        ax[0].plot(t, a["u"][:, i], lw=0.9, label=f"W{i + 1}")
+        w = a["x"][:, 6 + i]
+        ax[1].plot(t, w * r_w if r_w else w, lw=0.9, label=f"W{i + 1}")
+    ax[0].set_ylabel("motor torque [N m]")
+    ax[0].legend(fontsize=8, ncol=4)
+    if r_w:
+        ax[1].plot(t, np.hypot(a["x"][:, 3], a["x"][:, 4]), "k--", lw=0.9, label="body speed")
+        ax[1].set_ylabel("rim speed omega R [m/s]")
+    else:
+        ax[1].set_ylabel("wheel speed [rad/s]")
+    ax[1].legend(fontsize=8, ncol=5)
+    ax[2].plot(t, 100.0 * a["slip"], "m", lw=0.9)
+    ax[2].set_ylabel("max |slip| so far [%]")
+    ax[2].set_xlabel("t [s]")
+    for x in ax:
+        x.grid(True, alpha=0.3)
+        _shade_gamma(x, t, a["gamma"])
+    fig.suptitle(f"Wheels: {title}")
+    fig.tight_layout()
+    paths.append(_save(fig, out_dir / "wheels.png", plt))
 
     fig, ax = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
     ax[0].step(t, a["gamma"], where="post")

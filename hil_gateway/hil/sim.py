@@ -104,7 +104,9 @@ def run_closed_loop(
         scenario if plant_surface is None else dataclasses.replace(scenario, surface=plant_surface)
     )
     base = plant_params or params
-    log = RunLog(scenario=scenario.name, controller=cfg.name, solver=cfg.solver)
+    log = RunLog(
+        scenario=scenario.name, controller=cfg.name, solver=cfg.solver, wheel_radius_m=params.wheel_radius_m
+    )
     truth = TrueTrajectory()
     dt = cfg.dt_s
     duration = duration_s if duration_s is not None else scenario.duration_s

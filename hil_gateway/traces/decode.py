@@ -243,11 +243,14 @@ def decode_trace(
     plot_patterns: list[str] | None = None,
     progress=None,
     messages_out=None,
+    marks: dict[str, float] | None = None,
 ) -> dict[str, dict[tuple[str, str], Series]]:
     """Decode every frame; write signal rows and bad-frame rows as CSV; collect series for ``plot_patterns``;
     hand each decoded message to ``messages_out.add(bus, decoded)`` when given (the MCAP output).
 
     Returns {pattern: {(device, kind): Series}} with times relative to the first frame of the trace, s.
+    ``marks`` (when given) gets ``mission_start_s``: the time of the gateway's first status frame in mode
+    ``running`` (the start of the mission clock), relative to the first frame, s.
     """
     sig_writer = csv.writer(signals_out) if signals_out is not None else None
     bad_writer = csv.writer(bad_out) if bad_out is not None else None
@@ -268,6 +271,13 @@ def decode_trace(
             bad_writer.writerow(bad.row())
         if decoded is None:
             continue
+        if (
+            marks is not None
+            and "mission_start_s" not in marks
+            and decoded.kind == "gateway_status"
+            and decoded.signals.get("mode") == "running"
+        ):
+            marks["mission_start_s"] = decoded.timestamp_s - t0
         if sig_writer:
             sig_writer.writerows(signal_rows(msg, bus, decoded))
         if messages_out is not None:
@@ -285,8 +295,15 @@ def decode_trace(
     return series
 
 
-def plot_series(series: dict[str, dict[tuple[str, str], Series]], out_dir, dpi: int = 110) -> list:
-    """One PNG per ``--plot`` pattern (one line per device signal and kind). Returns the files written."""
+def plot_series(
+    series: dict[str, dict[tuple[str, str], Series]],
+    out_dir,
+    dpi: int = 110,
+    mission_start_s: float | None = None,
+) -> list:
+    """One PNG per ``--plot`` pattern that matched a signal (one line per device signal and kind); the time
+    axis is mission time (since ``mission_start_s``, the gateway's first ``running`` status, as the demo's
+    plots) when known, else the time since the trace's first frame. Returns the files written."""
     import pathlib
 
     import matplotlib
@@ -297,16 +314,22 @@ def plot_series(series: dict[str, dict[tuple[str, str], Series]], out_dir, dpi: 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
+    t_off = mission_start_s if mission_start_s is not None else 0.0
     for pattern, lines in series.items():
+        if not lines:
+            continue
         fig, ax = plt.subplots(figsize=(9, 4.5))
         for (name, kind), s in sorted(lines.items()):
-            ax.plot(s.t_s, s.value, label=f"{name} ({kind})", linewidth=1.0)
-        ax.set_xlabel("time since trace start, s")
+            ax.plot([t - t_off for t in s.t_s], s.value, label=f"{name} ({kind})", linewidth=1.0)
+        ax.set_xlabel(
+            "mission time (since the gateway reported running), s"
+            if mission_start_s is not None
+            else "time since trace start, s"
+        )
         ax.set_ylabel(pattern)
-        ax.set_title(pattern if lines else f"{pattern}: no samples in the trace")
+        ax.set_title(pattern)
         ax.grid(True, alpha=0.3)
-        if lines:
-            ax.legend(fontsize=7, loc="best")
+        ax.legend(fontsize=7, loc="best")
         fig.tight_layout()
         safe = "".join(c if c.isalnum() or c in "._-" else "_" for c in pattern)
         path = out / f"{safe}.png"

@@ -56,7 +56,7 @@ def test_metrics_from_a_known_log(tmp_path):
     path = write_metrics(m, tmp_path)
     assert json.loads(path.read_text())["scenario"] == "s"
     pngs = write_plots(log, tmp_path)
-    assert {p.name for p in pngs} == {"tracking.png", "path.png", "solve_time.png", "gamma.png"}
+    assert {p.name for p in pngs} == {"tracking.png", "path.png", "solve_time.png", "wheels.png", "gamma.png"}
     assert all(p.stat().st_size > 10_000 for p in pngs)
 
 

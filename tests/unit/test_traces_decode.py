@@ -11,7 +11,7 @@ import pytest
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import load_can_config
 from hil_gateway.cli import main
-from hil_gateway.traces.decode import ChannelMap, TraceDecoder, matches
+from hil_gateway.traces.decode import ChannelMap, TraceDecoder, decode_trace, matches
 from hil_gateway.traces.record import TraceRecorder, gateway_trace_recorder
 from hil_gateway.traces.tracefile import read_trace
 
@@ -246,7 +246,7 @@ def test_plot_selectors():
     assert not matches("leg2.cyl*.position_m", "leg3.cyl5", "position_m")
 
 
-def test_plot_writes_pngs(tmp_path):
+def test_plot_writes_pngs(tmp_path, capsys):
     frames, _, _ = make_run(n_cycles=6)
     trace = tmp_path / "p.log"
     with TraceRecorder(trace) as rec:
@@ -268,9 +268,10 @@ def test_plot_writes_pngs(tmp_path):
             "never",
         ]
     )
-    assert rc == 0
+    assert rc == 1  # a --plot that matches nothing fails, with a clear line, and draws no empty PNG
+    assert "--plot nothing_like_this: no numeric signal" in capsys.readouterr().err
     pngs = sorted(p.name for p in (tmp_path / "png").glob("*.png"))
-    assert pngs == ["ins.vel_east_mps.png", "nothing_like_this.png", "wheel_speed_radps.png"]
+    assert pngs == ["ins.vel_east_mps.png", "wheel_speed_radps.png"]
     assert (tmp_path / "png" / "wheel_speed_radps.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -287,3 +288,17 @@ def test_decode_errors_are_clear(tmp_path, capsys):
     trace.write_text("(1.000000) can0 6AB#010203\n")
     assert main(["decode", str(trace), "--strict", "--progress", "never"]) == 1
     assert len(list(read_trace(trace))) == 1
+
+
+def test_plots_use_mission_time_from_the_first_running_status():
+    codec = Codec(load_can_config())
+    frames = []
+    for k, mode in enumerate(["init", "ready", "ready", "running", "running"]):
+        msg = codec.encode_gateway_status(mode, 0, "track")
+        msg.timestamp, msg.channel = 100.0 + 0.02 * k, "can0"
+        frames.append(msg)
+    marks: dict = {}
+    decoder = TraceDecoder(codec, ChannelMap({"drive": "can0", "leg": "can1"}))
+    series = decode_trace(frames, decoder, None, None, plot_patterns=["gamma"], marks=marks)
+    assert marks["mission_start_s"] == pytest.approx(0.06)  # the fourth frame, 60 ms after the first
+    assert len(series["gamma"]) == 1
