@@ -56,10 +56,12 @@ class RunLog:
         track_actual_m: float = float("nan"),
         slip: float = float("nan"),
         measured: np.ndarray | None = None,
+        measured_std: np.ndarray | None = None,
     ) -> None:
         """Record one cycle. ``x``: the state the errors are measured on; ``measured``: the state the
         controller was given when it differs from ``x`` (the plant's true state): the errors are then
-        x - x* (yaw wrapped), not the controller's own ``cmd.tracking_error``."""
+        x - x* (yaw wrapped), not the controller's own ``cmd.tracking_error``. ``measured_std``: the
+        estimator's 1-sigma of ``measured``'s X (m), Y (m), yaw (rad), from its covariance."""
         x_ref = np.asarray(cmd.info.get("x_ref", np.full(3, np.nan)), float)
         if measured is None:
             error = np.asarray(cmd.tracking_error, float).copy()
@@ -86,6 +88,7 @@ class RunLog:
                 int(cmd.info.get("n_eff", -1)),
                 slip,
                 x_meas,
+                np.full(3, np.nan) if measured_std is None else np.asarray(measured_std, float).copy(),
             )
         )
 
@@ -93,7 +96,7 @@ class RunLog:
         """The log as a dict of numpy arrays (see the module docstring)."""
         names = (
             "t x x_ref error u steering track_m track_actual_m body_raise_m gamma behaviour solve_s "
-            "solver_ok n_eff slip x_meas"
+            "solver_ok n_eff slip x_meas x_std"
         ).split()
         if not self.rows:
             return {n: np.zeros(0) for n in names}
@@ -261,7 +264,8 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
     10), path.png (XY with the wheels' tracks at +-d/2, the scenario's obstacles if ``scenario`` is given;
     a lane change gets a stretched Y axis, said in the title), solve_time.png (per-cycle solve time with
     the period as budget line, and its distribution: Fig 9), wheels.png (per-wheel torque and rim speed,
-    slip), gamma.png (Gamma(t), track, raise).
+    slip), estimate.png (estimate minus true X, Y, yaw with the covariance's +-2 sigma, when an estimator
+    stood between plant and controller), gamma.png (Gamma(t), track, raise).
     """
     import matplotlib
 
@@ -382,6 +386,26 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
     fig.suptitle(f"Wheels: {title}")
     fig.tight_layout()
     paths.append(_save(fig, out_dir / "wheels.png", plt))
+
+    if np.any(a["x_meas"][:, :3] != a["x"][:, :3]):  # an estimator between plant and controller
+        fig, ax = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+        for i, (name, unit, k) in enumerate(labels):
+            err = a["x_meas"][:, i] - a["x"][:, i]
+            if i == 2:
+                err = np.remainder(err + np.pi, 2.0 * np.pi) - np.pi
+            ax[i].plot(t, err * k, "b", lw=0.8, label=f"estimate - true {name}")
+            sd = a["x_std"][:, i] * k
+            if np.any(np.isfinite(sd)):
+                ax[i].fill_between(
+                    t, -2 * sd, 2 * sd, color="tab:orange", alpha=0.3, label="+-2 sigma (covariance)"
+                )
+            ax[i].set_ylabel(f"{name} [{unit}]")
+            ax[i].legend(fontsize=8, loc="upper right")
+            ax[i].grid(True, alpha=0.3)
+        ax[2].set_xlabel("t [s]")
+        fig.suptitle(f"State estimate against the plant's true state: {title}")
+        fig.tight_layout()
+        paths.append(_save(fig, out_dir / "estimate.png", plt))
 
     fig, ax = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
     ax[0].step(t, a["gamma"], where="post")

@@ -190,6 +190,7 @@ def run_closed_loop(
                     track_actual_m=physics.track_m,
                     slip=physics.max_abs_slip,
                     measured=x,
+                    measured_std=_std_xy_yaw(estimator),
                 )
                 torque, targets = cmd.motor_torque_nm, legs.elongations(cmd)
                 mission_t += dt
@@ -217,6 +218,15 @@ def run_closed_loop(
         feedback_errors,
         truth,
     )
+
+
+def _std_xy_yaw(estimator) -> np.ndarray | None:
+    """1-sigma of the estimate's X, Y (m) and yaw (rad) from the estimator's covariance (None: none)."""
+    cov = getattr(estimator, "covariance", None)
+    if cov is None:
+        return None
+    d = np.diag(np.asarray(cov, float))[:3]
+    return np.sqrt(np.clip(d, 0.0, None))
 
 
 def _result(

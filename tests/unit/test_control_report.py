@@ -116,3 +116,20 @@ def test_completion_metrics_from_a_true_trajectory():
     m = completion_metrics(t, *_approach(t, L), slip, L, slip_bound=0.1)
     assert m["slip_over_bound_s"] == pytest.approx(11 * 0.02)
     assert not completion_metrics([], [], [], [], L)["completed"]
+
+
+def test_estimate_plot_when_an_estimator_stood_between_plant_and_controller(tmp_path):
+    log = RunLog(scenario="s", controller="no1", solver="rti")
+    for k in range(5):
+        true = np.zeros(10)
+        est = true.copy()
+        est[:3] = [0.01 * k, -0.005, 0.001]
+        log.add(0.02 * k, true, cmd((0.0, 0.0, 0.0)), measured=est, measured_std=[0.01, 0.01, 0.001])
+    a = log.arrays()
+    assert a["x_std"].shape == (5, 3) and np.all(a["x_std"][:, 0] == 0.01)
+    names = {p.name for p in write_plots(log, tmp_path)}
+    assert "estimate.png" in names
+    log0 = RunLog()
+    log0.add(0.0, np.zeros(10), cmd((0.0, 0.0, 0.0)))
+    assert np.all(np.isnan(log0.arrays()["x_std"]))  # no estimator: no covariance, no estimate plot
+    assert "estimate.png" not in {p.name for p in write_plots(log0, tmp_path / "b")}
