@@ -54,6 +54,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="skip telemetry.mcap (Foxglove) and telemetry.csv (PlotJuggler)",
     )
+    parser.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="also connect the gateway's zenoh peer to ENDPOINT (repeatable), e.g. tcp/127.0.0.1:7447 of a "
+        "zenoh-bridge-ros2dds to see the run as ROS 2 topics",
+    )
     add_plant_arguments(parser)
 
 
@@ -74,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         telemetry=not args.no_telemetry,
         plant=args.plant,
         seed=args.seed,
+        zenoh_connect=list(args.zenoh_connect),
     )
     try:
         res = run_demo(opts)

@@ -138,6 +138,11 @@ class StateEstimator:
         """Not known (nan): no covariance."""
         return math.nan
 
+    @property
+    def covariance(self) -> np.ndarray:
+        """Not known: (8, 8) nan (the Kalman filter's P has this shape; this estimator has none)."""
+        return np.full((8, 8), np.nan)
+
     def on_leg_poses(self, lateral_m, height_m, yaw_rad) -> None:
         self.poses = wheel_poses_from_legs(lateral_m, height_m, yaw_rad, self.nominal_track_m)
 

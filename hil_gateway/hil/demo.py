@@ -76,6 +76,8 @@ class DemoOptions:
         seed: seed of the plant's random models.
         telemetry: write DIR/telemetry.mcap (Foxglove) and DIR/telemetry.csv (PlotJuggler) from the
             cycle records (hil_gateway.traces.telemetry).
+        zenoh_connect: zenoh endpoints the gateway's peer connects to besides its own loopback one, e.g.
+            ``tcp/127.0.0.1:7447`` of a zenoh-bridge-ros2dds (the ROS 2 topics, docs/service.md).
     """
 
     scenario: str = "test4"
@@ -97,6 +99,7 @@ class DemoOptions:
     plant: str | None = None
     seed: int = 0
     telemetry: bool = True
+    zenoh_connect: list[str] = field(default_factory=list)
 
 
 def free_tcp_port() -> int:
@@ -228,7 +231,12 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         pump = None
 
         def service() -> Gateway:  # the gateway's zenoh peer listens on `endpoint`
-            kw = {"zenoh_listen": [endpoint], "zenoh_connect": [], "pump": pump, "controller": controller}
+            kw = {
+                "zenoh_listen": [endpoint],
+                "zenoh_connect": list(opts.zenoh_connect),
+                "pump": pump,
+                "controller": controller,
+            }
             return open_service(stack, cfg, can_cfg, scenario, **kw)
 
         emu_thread: threading.Thread | None = None

@@ -6,6 +6,10 @@ Key expressions (docs/perception.md, docs/service.md):
     bitnaza/gateway/status              gateway -> dashboards, JSON status once per status period
     bitnaza/gateway/command             anyone -> gateway, JSON {"command": "resume" | "stop"}
     bitnaza/gateway/alive               liveliness token of the gateway
+    [prefix/]bitnaza/odom, [prefix/]bitnaza/obstacles, [prefix/]diagnostics
+                                        gateway -> ROS 2 through zenoh-bridge-ros2dds: CDR nav_msgs/Odometry,
+                                        visualization_msgs/MarkerArray, diagnostic_msgs/DiagnosticArray
+                                        (perception.ros2_topics; ``[zenoh] ros2``)
 
 Zenoh calls the callbacks below on its own threads; they only put into inboxes, after a size check on
 the payload (larger ones are counted and never copied). Every sample is labelled with who sent it
@@ -27,6 +31,7 @@ import zenoh
 
 from hil_gateway.errors import ConfigError
 from hil_gateway.perception.obstacles import FairInbox, Inbox
+from hil_gateway.perception.ros2_topics import TOPICS, Ros2Config
 from hil_gateway.perception.schema import MAX_PAYLOAD_BYTES, ObstacleRejected, decode_json_text
 from hil_gateway.resources import data_path
 
@@ -155,6 +160,7 @@ class GatewayZenoh:
     commands: Inbox[Received] = field(default_factory=lambda: Inbox(maxsize=64))
     _decls: list = field(default_factory=list)
     _status_pub: zenoh.Publisher | None = None
+    _ros2_pubs: dict[str, zenoh.Publisher] = field(default_factory=dict)
 
     def _on_obstacle(self, sample: Any) -> None:
         if len(sample.payload) > MAX_PAYLOAD_BYTES:
@@ -169,7 +175,9 @@ class GatewayZenoh:
         self.commands.put(Received(sample.payload.to_bytes(), sender_of(sample)))
 
     @classmethod
-    def open(cls, config: zenoh.Config) -> GatewayZenoh:
+    def open(cls, config: zenoh.Config, ros2: Ros2Config | None = None) -> GatewayZenoh:
+        """Open the session and declare everything; ``ros2`` enabled: a publisher per ROS 2 topic on the
+        key zenoh-bridge-ros2dds uses for it (``Ros2Config.key``)."""
         self = cls(zenoh.open(config))
         s = self.session
         self._decls.append(s.declare_subscriber(KEY_OBSTACLES, self._on_obstacle))
@@ -185,7 +193,25 @@ class GatewayZenoh:
         )
         self._decls.append(s.liveliness().declare_token(KEY_GATEWAY_ALIVE))
         self._status_pub = s.declare_publisher(KEY_STATUS)
+        if ros2 is not None and ros2.enabled:
+            for topic in TOPICS:
+                self._ros2_pubs[topic] = s.declare_publisher(ros2.key(topic))
         return self
+
+    @property
+    def ros2_enabled(self) -> bool:
+        """ROS 2 publishers are declared (``publish_ros2`` sends)."""
+        return bool(self._ros2_pubs)
+
+    def publish_ros2(self, topic: str, payload: bytes) -> None:
+        """Publish one serialized ROS 2 message (CDR with its encapsulation header) for ``topic`` (one of
+        ``ros2_topics.TOPICS``); nothing when ROS 2 is off; never raises into the control loop."""
+        pub = self._ros2_pubs.get(topic)
+        try:
+            if pub is not None:
+                pub.put(payload)
+        except Exception:  # noqa: BLE001 - a dashboard problem must not stop the robot
+            pass
 
     def publish_status(self, status: dict) -> None:
         """Publish one status message (JSON); never raises into the control loop."""
@@ -205,4 +231,10 @@ class GatewayZenoh:
         if self._status_pub is not None:
             self._status_pub.undeclare()
             self._status_pub = None
+        for pub in self._ros2_pubs.values():
+            try:
+                pub.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self._ros2_pubs.clear()
         self.session.close()

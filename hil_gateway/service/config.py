@@ -12,6 +12,7 @@ from typing import Any
 
 from hil_gateway.errors import ConfigError
 from hil_gateway.perception.obstacles import PerceptionConfig
+from hil_gateway.perception.ros2_topics import Ros2Config
 from hil_gateway.resources import data_path
 from hil_gateway.service.can_monitor import CanMonitorConfig
 from hil_gateway.service.supervisor import SupervisorConfig
@@ -78,6 +79,9 @@ class ServiceConfig:
             this says, with clock "realtime" and a socketcan bus on a channel that is not a vcan.
         zenoh_router_config: the zenoh router's configuration file (``[zenoh] router_config``), read by
             ``hil-gateway check`` for its access control ("" = none given); relative to the TOML file.
+        ros2: the ROS 2 topics on zenoh (``[zenoh] ros2``, ``ros2_prefix``, ``ros2_frame_id``;
+            perception.ros2_topics): odometry, obstacle markers and diagnostics as CDR for
+            zenoh-bridge-ros2dds.
     """
 
     scenario: str = "test1"
@@ -99,6 +103,7 @@ class ServiceConfig:
     sigusr1_resume: bool = False
     robot: bool = False
     zenoh_router_config: str = ""
+    ros2: Ros2Config = field(default_factory=Ros2Config)
 
     def __post_init__(self) -> None:
         c = Checks("service", error=ServiceConfigError)
@@ -138,6 +143,10 @@ NESTED = {
 }
 
 
+#: [zenoh] key -> Ros2Config field
+ROS2_KEYS = {"ros2": "enabled", "ros2_prefix": "prefix", "ros2_frame_id": "frame_id"}
+
+
 def service_config_from_dict(
     service: dict[str, Any] | None, zenoh: dict[str, Any] | None, file: str | Path | None = None
 ) -> ServiceConfig:
@@ -147,15 +156,17 @@ def service_config_from_dict(
     """
     t = Table(service or {}, "service", file=file, error=ServiceConfigError)
     z = Table(zenoh or {}, "zenoh", file=file, error=ServiceConfigError)
-    t.check_keys({f.name for f in fields(ServiceConfig)} - {"zenoh_config", "zenoh_router_config"})
+    t.check_keys({f.name for f in fields(ServiceConfig)} - {"zenoh_config", "zenoh_router_config", "ros2"})
     kwargs: dict[str, Any] = {k: v for k, v in t.raw.items() if k not in NESTED}
     for key, cls in NESTED.items():
         kwargs[key] = t.table(key).build(cls)
-    z.check_keys({"config", "router_config"})
+    z.check_keys({"config", "router_config", *ROS2_KEYS})
     if "config" in z:
         kwargs["zenoh_config"] = z.text("config")
     if "router_config" in z:
         kwargs["zenoh_router_config"] = z.text("router_config")
+    ros2 = {field_: z.raw[key] for key, field_ in ROS2_KEYS.items() if key in z}
+    kwargs["ros2"] = z.make(Ros2Config, ros2)
     return t.make(ServiceConfig, kwargs)
 
 

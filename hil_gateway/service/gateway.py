@@ -12,9 +12,13 @@ One ``cycle`` per control period, each step a separate method:
                       (service.mission).
 7. ``send_commands``  torque RPDOs (controlword from the master), cylinder RPDOs (leg_ik of the planned
                       track, body raise and steering), the CAN status frame (service.commands).
-8. ``publish_status`` JSON on bitnaza/gateway/status every status period (service.status).
+8. ``publish_status`` JSON on bitnaza/gateway/status every status period (service.status); with
+                      ``[zenoh] ros2`` also a DiagnosticArray for ROS 2 (service.ros2).
 
-After the steps the cycle's ``CycleRecord`` (service.record) goes to every hook. Nothing here blocks on
+After the steps, with ``[zenoh] ros2``, the cycle's odometry and accepted obstacles go out as ROS 2
+messages (service.ros2).
+
+Then the cycle's ``CycleRecord`` (service.record) goes to every hook. Nothing here blocks on
 zenoh; zenoh's threads only fill inboxes (perception.obstacles.Inbox).
 """
 
@@ -40,6 +44,7 @@ from hil_gateway.service.feedback import Feedback, make_estimator
 from hil_gateway.service.intake import ZenohIntake, default_perception_clock, perception_needed
 from hil_gateway.service.mission import Controller, MissionClock, ShutdownRamp, stop_torque
 from hil_gateway.service.record import CycleHook, CycleRecord, CycleState
+from hil_gateway.service.ros2 import Ros2Publisher
 from hil_gateway.service.scheduler import CycleTick
 from hil_gateway.service.status import gateway_status, handling_errors, status_mode
 from hil_gateway.service.supervisor import Mode, Supervisor
@@ -90,6 +95,9 @@ class Gateway:
         self.supervisor = Supervisor(cfg.supervisor)
         self.obstacles = ObstacleTable(cfg.perception)
         self.intake = ZenohIntake(self.obstacles, zenoh_link, self.perception_clock)
+        self.ros2: Ros2Publisher | None = None  # ROS 2 messages when the link declared their publishers
+        if zenoh_link is not None and getattr(zenoh_link, "ros2_enabled", False):
+            self.ros2 = Ros2Publisher(zenoh_link, cfg.ros2, scenario.path, cfg.perception.hold_s)
         geoms = leg_geometries(params)
         ins_every_cycle = can_cfg.ins.inspvacmp_rate_hz * self.period_s >= 0.999
         self.feedback = Feedback.for_service(codec, self.master, self.estimator, geoms, cfg, ins_every_cycle)
@@ -204,7 +212,10 @@ class Gateway:
         if self.zenoh is None or self.now_s - self._last_status_s < self.cfg.status_period_s - 1e-9:
             return
         self._last_status_s = self.now_s
-        self.zenoh.publish_status(self.status())
+        status = self.status()
+        self.zenoh.publish_status(status)
+        if self.ros2 is not None:
+            self.ros2.on_status(status, self.perception_clock(self.last_tick))
 
     # ---- the whole cycle --------------------------------------------------------------------------
     def cycle(self, tick: CycleTick) -> Mode:
@@ -223,6 +234,8 @@ class Gateway:
         self.publish_status()
         rec = state.freeze(self.cycles - 1, mode, self.estimator, *self.intake.take_obstacle_news())
         self.last_record = rec
+        if self.ros2 is not None:
+            self.ros2.on_record(rec, self.estimator.covariance, self.perception_clock(tick))
         for hook in self._hooks:
             hook(rec)
         return mode

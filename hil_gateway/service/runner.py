@@ -246,7 +246,8 @@ def open_service(
         z = GatewayZenoh.open(
             load_config(
                 zenoh_config_path or cfg.zenoh_config_path(), listen=zenoh_listen, connect=zenoh_connect
-            )
+            ),
+            ros2=cfg.ros2,
         )
         stack.callback(z.close)
     if controller is None:
