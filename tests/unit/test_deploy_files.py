@@ -103,7 +103,7 @@ def _keys(table: dict, prefix: str = "") -> set[str]:
 
 
 def test_example_gateway_toml_lists_and_documents_every_option():
-    from hil_gateway.service.config import ServiceConfig, load_service_config
+    from hil_gateway.service.config import ROS2_KEYS, ServiceConfig, load_service_config
 
     path = DEPLOY / "gateway.toml"
     doc = tomllib.loads(path.read_text())
@@ -120,9 +120,9 @@ def test_example_gateway_toml_lists_and_documents_every_option():
         if f.name in nested:
             cls = type(getattr(ServiceConfig(), f.name))
             want |= {f"service.{f.name}.{g.name}" for g in dataclasses.fields(cls)}
-        elif f.name not in ("zenoh_config", "zenoh_router_config"):
+        elif f.name not in ("zenoh_config", "zenoh_router_config", "ros2"):
             want.add(f"service.{f.name}")
-    want |= {"zenoh.config", "zenoh.router_config"}
+    want |= {"zenoh.config", "zenoh.router_config"} | {f"zenoh.{k}" for k in ROS2_KEYS}
     want |= {f"rt.{f.name}" for f in dataclasses.fields(RtConfig)}
     assert sorted(want - keys) == []
     # and each option line carries a comment (on the line or just above it)
