@@ -36,6 +36,7 @@ from hil_gateway.can.buses import with_interface
 from hil_gateway.can.config import load_can_config
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
+from hil_gateway.hil.bus_plot import BusRecordLog, write_bus_plots
 from hil_gateway.hil.plant_side import DirectBuses, Fault, PlantReport, PlantSide
 from hil_gateway.hil.report import RunLog, completion_metrics, compute_metrics, write_metrics, write_plots
 from hil_gateway.model.params import load_robot_params
@@ -325,6 +326,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             gw.add_hook(events_log)
         cycle_log = CycleLog()
         gw.add_hook(cycle_log)
+        bus_log = BusRecordLog()
+        gw.add_hook(bus_log)
         telemetry = None
         if opts.telemetry:  # MCAP for Foxglove, wide CSV for PlotJuggler (docs/traces.md, "Telemetry")
             from hil_gateway.traces.telemetry import Telemetry
@@ -438,6 +441,11 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         (out / "plant.json").write_text(json.dumps(asdict(plant_report)))
         if opts.plots and runlog.rows:
             write_plots(runlog, out, title=f"{scenario.name} over CAN ({opts.bus}, {opts.clock})")
+    if opts.plots and bus_log.t_s:  # after the trace is closed
+        trace = out / TRACE_NAME if opts.trace else None
+        write_bus_plots(
+            bus_log, trace, can_cfg, out, title=f"{scenario.name} over CAN ({opts.bus}, {opts.clock})"
+        )
     return DemoResult(metrics, plant_report, gw, runlog, cycle_log)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import can
 import numpy as np
 import pytest
 
@@ -133,3 +134,30 @@ def test_estimate_plot_when_an_estimator_stood_between_plant_and_controller(tmp_
     log0.add(0.0, np.zeros(10), cmd((0.0, 0.0, 0.0)))
     assert np.all(np.isnan(log0.arrays()["x_std"]))  # no estimator: no covariance, no estimate plot
     assert "estimate.png" not in {p.name for p in write_plots(log0, tmp_path / "b")}
+
+
+def test_bus_load_per_cycle_counts_each_frame_between_syncs(tmp_path):
+    from hil_gateway.can.busload import frame_bits
+    from hil_gateway.hil.bus_plot import bus_load_per_cycle
+    from hil_gateway.traces.record import TraceRecorder
+
+    trace = tmp_path / "t.log"
+    with TraceRecorder(trace) as rec:
+        t = 0.0
+        for _ in range(3):
+            for ch, can_id, n in (
+                ("can0", 0x080, 0),
+                ("can0", 0x181, 8),
+                ("can1", 0x191, 4),
+                ("can1", 0x191, 4),
+            ):
+                t += 0.001
+                rec.on_message_received(
+                    can.Message(
+                        timestamp=t, arbitration_id=can_id, data=bytes(n), channel=ch, is_extended_id=False
+                    )
+                )
+    load = bus_load_per_cycle(trace, {"can0": 500_000}, "can0", 0.02)
+    assert len(load["can0"]) == 3 and len(load["can1"]) == 3
+    assert load["can0"][1] == pytest.approx(100 * (frame_bits(0) + frame_bits(8)) / (500_000 * 0.02))
+    assert load["can1"][2] == pytest.approx(100 * 2 * frame_bits(4) / (1_000_000 * 0.02))  # default 1 Mbit/s

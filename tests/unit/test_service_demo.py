@@ -36,7 +36,16 @@ def test_short_embedded_demo_writes_the_report(tmp_path):
     assert m["frame_errors_by_reason"] == {"bad_crc": 1} and m["frame_errors"] == 1
     assert m["max_abs_error_y_m"] < 0.05
     assert not m["completed"]  # 2 s of a 26 s scenario: the end of the path is not reached
-    assert (tmp_path / "tracking.png").stat().st_size > 0
+    for png in (
+        "tracking.png",
+        "path.png",
+        "solve_time.png",
+        "wheels.png",
+        "estimate.png",
+        "bus.png",
+        "legs.png",
+    ):
+        assert (tmp_path / png).stat().st_size > 10_000, png
     # the trace holds both directions: the gateway's SYNC and RPDOs, the plant's TPDOs and INS
     ids = {msg.arbitration_id for msg in can.LogReader(tmp_path / TRACE_NAME)}
     assert {0x080, 0x201, 0x181, 0x281, 0x211, 0x191, 0x120} <= ids
