@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from hil_gateway.can.busload import frame_bits
+from hil_gateway.hil.report import save_figure
 from hil_gateway.service.record import CycleRecord
 from hil_gateway.traces.tracefile import read_trace, trace_bus_map
 
@@ -123,10 +124,7 @@ def write_bus_plots(
         x.grid(True, alpha=0.3)
     fig.suptitle(f"CAN: {title}")
     fig.tight_layout()
-    path = out_dir / "bus.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    paths.append(path)
+    paths.append(save_figure(fig, out_dir / "bus.png", plt))
 
     if log.cyl_target_m:
         tgt = np.stack(log.cyl_target_m)
@@ -145,8 +143,5 @@ def write_bus_plots(
         ax[3].set_xlabel("mission time [s]")
         fig.suptitle(f"Cylinder elongations: {title}")
         fig.tight_layout()
-        path = out_dir / "legs.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save_figure(fig, out_dir / "legs.png", plt))
     return paths

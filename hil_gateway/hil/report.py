@@ -294,7 +294,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
     ax[2, 1].set_xlabel("t [s]")
     fig.suptitle(f"Tracking and errors: {title}")
     fig.tight_layout()
-    paths.append(_save(fig, out_dir / "tracking.png", plt))
+    paths.append(save_figure(fig, out_dir / "tracking.png", plt))
 
     fig, ax = plt.subplots(figsize=(10, 5))
     ax.plot(a["x_ref"][:, 0], a["x_ref"][:, 1], "k--", label="reference")
@@ -332,7 +332,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
     ax.legend(fontsize=8)
     ax.set_title(f"Path: {title}")
     ax.grid(True, alpha=0.3)
-    paths.append(_save(fig, out_dir / "path.png", plt))
+    paths.append(save_figure(fig, out_dir / "path.png", plt))
     title = title.removesuffix("; Y axis stretched")
 
     fig, (ax, axh) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [3, 1]})
@@ -360,7 +360,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
     axh.set_ylabel("cycles")
     axh.grid(True, alpha=0.3)
     fig.tight_layout()
-    paths.append(_save(fig, out_dir / "solve_time.png", plt))
+    paths.append(save_figure(fig, out_dir / "solve_time.png", plt))
 
     # per wheel: torque, wheel speed against the body's speed, slip
     fig, ax = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
@@ -385,7 +385,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
         _shade_gamma(x, t, a["gamma"])
     fig.suptitle(f"Wheels: {title}")
     fig.tight_layout()
-    paths.append(_save(fig, out_dir / "wheels.png", plt))
+    paths.append(save_figure(fig, out_dir / "wheels.png", plt))
 
     if np.any(a["x_meas"][:, :3] != a["x"][:, :3]):  # an estimator between plant and controller
         fig, ax = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
@@ -405,7 +405,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
         ax[2].set_xlabel("t [s]")
         fig.suptitle(f"State estimate against the plant's true state: {title}")
         fig.tight_layout()
-        paths.append(_save(fig, out_dir / "estimate.png", plt))
+        paths.append(save_figure(fig, out_dir / "estimate.png", plt))
 
     fig, ax = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
     ax[0].step(t, a["gamma"], where="post")
@@ -428,7 +428,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
         x.grid(True, alpha=0.3)
     fig.suptitle(f"Event trigger and behaviours: {title}")
     fig.tight_layout()
-    paths.append(_save(fig, out_dir / "gamma.png", plt))
+    paths.append(save_figure(fig, out_dir / "gamma.png", plt))
     return paths
 
 
@@ -441,7 +441,8 @@ def _shade_gamma(ax, t, gamma) -> None:
         ax.axvspan(t[a], t[min(b, len(t) - 1)], color="0.85", zorder=0)
 
 
-def _save(fig, path: Path, plt) -> Path:
+def save_figure(fig, path: Path, plt) -> Path:
+    """Write ``fig`` as a PNG (110 dpi) and close it."""
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
