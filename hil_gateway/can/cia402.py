@@ -355,3 +355,65 @@ def sdo_rx_id(node: int) -> int:
 def heartbeat_id(node: int) -> int:
     """COB-ID of ``node``'s heartbeat and boot-up message: 0x700 + node."""
     return COB_HEARTBEAT + _node(node)
+
+
+# ------------------------------------------------------------------ CiA 402 objects and modes of operation
+
+
+class ModeOfOperation(enum.IntEnum):
+    """CiA 402 modes of operation (objects 0x6060 / 0x6061, INTEGER8)."""
+
+    NO_MODE = 0
+    PROFILE_POSITION = 1
+    VELOCITY = 2
+    PROFILE_VELOCITY = 3
+    PROFILE_TORQUE = 4
+    HOMING = 6
+    INTERPOLATED_POSITION = 7
+    CYCLIC_SYNC_POSITION = 8
+    CYCLIC_SYNC_VELOCITY = 9
+    CYCLIC_SYNC_TORQUE = 10
+
+
+def supported_modes_bits(*modes: ModeOfOperation) -> int:
+    """The value of 0x6502 "supported drive modes" for ``modes`` (bit ``mode - 1`` per mode)."""
+    return sum(1 << (int(m) - 1) for m in set(modes))
+
+
+def modes_in_bits(bits: int) -> frozenset[int]:
+    """The modes a 0x6502 value lists."""
+    return frozenset(int(m) for m in ModeOfOperation if m > 0 and bits >> (int(m) - 1) & 1)
+
+
+class OdIndex(enum.IntEnum):
+    """Object dictionary indices (CiA 301 communication area, CiA 402 profile area) the code base uses."""
+
+    DEVICE_TYPE = 0x1000
+    ERROR_REGISTER = 0x1001
+    DEVICE_NAME = 0x1008
+    PRODUCER_HEARTBEAT_TIME = 0x1017
+    IDENTITY = 0x1018
+    RPDO1_COMMUNICATION = 0x1400
+    RPDO1_MAPPING = 0x1600
+    TPDO1_COMMUNICATION = 0x1800
+    TPDO1_MAPPING = 0x1A00
+    CONTROLWORD = 0x6040
+    STATUSWORD = 0x6041
+    MODES_OF_OPERATION = 0x6060
+    MODES_OF_OPERATION_DISPLAY = 0x6061
+    POSITION_ACTUAL = 0x6064
+    VELOCITY_ACTUAL = 0x606C
+    TARGET_TORQUE = 0x6071
+    MOTOR_RATED_TORQUE = 0x6076
+    TORQUE_ACTUAL = 0x6077
+    TARGET_POSITION = 0x607A
+    SUPPORTED_DRIVE_MODES = 0x6502
+
+
+def pdo_map_entry(index: int, subindex: int, bits: int) -> int:
+    """A PDO mapping entry (CiA 301: index << 16 | sub-index << 8 | length in bits)."""
+    return (index & 0xFFFF) << 16 | (subindex & 0xFF) << 8 | (bits & 0xFF)
+
+
+# COB-ID bit 31 of a PDO communication parameter (sub 1): 1 = PDO not valid (disabled)
+PDO_COB_ID_INVALID = 1 << 31
