@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hil_gateway.can.cia402 import Cia402State, EmcyCode, NmtState
+from hil_gateway.can.cia402 import Cia402State, EmcyCode, ModeOfOperation, NmtState
 from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine, SyncRpdoNode
 
 SETTLED_M = 1e-7
@@ -109,6 +109,9 @@ class CylinderDrive(SyncRpdoNode):
     emcy_queue: list[int] = field(default_factory=list)  # error codes of EMCY frames still to be sent
     _pending: tuple[int, float] | None = None
     _last_rx_s: float | None = None
+    # mode of operation (0x6060): the position set-point is followed in cyclic synchronous position mode
+    # only (the mode the emulator models); in any other mode the cylinder holds
+    mode_of_operation: int = ModeOfOperation.CYCLIC_SYNC_POSITION
 
     def receive_rpdo(self, controlword: int, target_position_m: float, now_s: float) -> bool:
         """Buffer an RPDO (controlword 0x6040, target position 0x607A in m). Ignored unless operational."""
@@ -118,9 +121,10 @@ class CylinderDrive(SyncRpdoNode):
         """A SYNC arrived: the buffered RPDO takes effect. ``actual_m`` is the cylinder's position now."""
         was_enabled = self.sm.operation_enabled
         target = self._apply_pending()
-        if target is not None and self.sm.operation_enabled:
+        csp = self.mode_of_operation == ModeOfOperation.CYCLIC_SYNC_POSITION
+        if target is not None and self.sm.operation_enabled and csp:
             self.commanded_m = target
-        if not self.sm.operation_enabled:
+        if not (self.sm.operation_enabled and csp):
             if was_enabled or self.commanded_m is not None:
                 self.hold_m = actual_m
             self.commanded_m = None

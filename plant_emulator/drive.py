@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from hil_gateway.can.cia402 import Cia402State, EmcyCode, NmtState
+from hil_gateway.can.cia402 import Cia402State, EmcyCode, ModeOfOperation, NmtState
 from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine, SyncRpdoNode
 
 
@@ -104,6 +104,9 @@ class WheelDrive(SyncRpdoNode):
     _prev_sample: tuple[float, int] | None = None
     ripple_phase_rad: float = 0.0  # phase phi of the torque ripple (drawn per drive from the run's seed)
     torque_reference_nm: float = 0.0  # slewed set-point the torque loop follows (with a torque lag)
+    # mode of operation (0x6060): the torque set-point is followed in cyclic synchronous torque mode only
+    # (the mode the emulator models); in any other mode an enabled drive holds zero torque
+    mode_of_operation: int = ModeOfOperation.CYCLIC_SYNC_TORQUE
 
     # --- communication -------------------------------------------------------------------------------------
     def receive_rpdo(self, controlword: int, target_torque_nm: float, now_s: float) -> bool:
@@ -114,7 +117,8 @@ class WheelDrive(SyncRpdoNode):
         """A SYNC arrived: the buffered RPDO takes effect."""
         torque = self._apply_pending()
         if torque is not None:
-            self.target_torque_nm = torque
+            cst = self.mode_of_operation == ModeOfOperation.CYCLIC_SYNC_TORQUE
+            self.target_torque_nm = torque if cst else 0.0
 
     def nmt_command(self, command: int, target_node: int) -> None:
         """Apply an NMT command; a reset returns the drive to power-on state."""

@@ -12,6 +12,9 @@ Frame handling (docs/plant-emulator.md):
   an NMT reset, EMCY (0x080 + node) when a node faults (RPDO timeout, code 0x8250) and when its fault is
   reset (code 0x0000).
 - INS: INSPVACMP (fast packet), PGN 129025 and 129026 at their rates of plant time.
+- SDO (0x600 + node -> 0x580 + node): every node answers from its object dictionary, read from its EDS
+  (``eds/``, :mod:`plant_emulator.sdo`): identity, heartbeat time, PDO communication and mapping, mode of
+  operation. Heartbeats follow each node's 0x1017, TPDOs its TPDO communication and mapping objects.
 
 Everything the bus brings is decoded by the CAN codec; a bad frame is counted (``codec.errors``,
 ``stats``) and dropped, never raised. The emulator runs either as a ``run()`` loop or, inside one process
@@ -32,9 +35,10 @@ import can
 import numpy as np
 
 from hil_gateway.can.buses import BusSet
-from hil_gateway.can.cia402 import Cia402State, EmcyCode, NmtState
+from hil_gateway.can.cia402 import COB_SDO_RX, Cia402State, EmcyCode, NmtState, OdIndex, sdo_rx_id, sdo_tx_id
 from hil_gateway.can.codec import Codec, Decoded
 from hil_gateway.can.config import CanConfig
+from hil_gateway.can.eds import CYLINDER_EDS, CYLINDER_PDOS, DRIVE_EDS, DRIVE_PDOS, eds_dir
 from hil_gateway.errors import ConfigError
 from hil_gateway.model.params import RobotParams
 from hil_gateway.tomlconf import Checks, Table, read_toml
@@ -46,6 +50,7 @@ from plant_emulator.drive import WheelDrive
 from plant_emulator.ins import InsModel, InsSolution
 from plant_emulator.physics import PlantPhysics
 from plant_emulator.profile import DEFAULT_PLANT_PROFILE, PlantProfile, load_plant_profile
+from plant_emulator.sdo import CanopenNode
 
 log = logging.getLogger(__name__)
 
@@ -294,13 +299,68 @@ class Emulator:
         self._sync_wires: list[Wire] = list(dict.fromkeys(self._wire(b) for b in can_cfg.sync_buses()))
         self._periods = 0  # lockstep: control periods the plant has advanced
         self._next_period_s = self.period_s
-        self._next_hb = {"drives": 0.0, "cylinders": 0.0}
+        self._hb_period_s: dict[int, float] = {}  # producer heartbeat time per node (0x1017), s; 0: off
+        self._next_hb: dict[int, float] = {}
+        self.canopen: dict[int, CanopenNode] = {}
+        # (physical wire, SDO request COB-ID) -> node: a node answers SDO on its own wire only
+        self._sdo_routes: dict[tuple[Wire, int], WheelDrive | CylinderDrive] = {}
+        self._make_canopen_nodes()
         self._next_status_s = c.status_period_s if c.status_period_s > 0 else math.inf
         self._started = False
         self.max_lag_s = 0.0  # realtime: largest lag of plant time behind wall time seen, s
         if c.auto_start:
             for node in self._all_nodes():
                 node.nmt.state = NmtState.OPERATIONAL
+
+    def _make_canopen_nodes(self) -> None:
+        """Object dictionary + SDO server of every node (from the EDS files), heartbeat schedule."""
+        folder = eds_dir()
+        cfg = self.cfg
+        for node in self._all_nodes():
+            is_drive = isinstance(node, WheelDrive)
+            period = cfg.drives.heartbeat_period_s if is_drive else cfg.cylinders.heartbeat_period_s
+            co = CanopenNode.from_eds(
+                folder / (DRIVE_EDS if is_drive else CYLINDER_EDS),
+                node.node_id,
+                DRIVE_PDOS if is_drive else CYLINDER_PDOS,
+                nmt_state=lambda n=node: n.nmt.state,
+                on_mode=lambda mode, n=node: self._set_mode(n, mode),
+                on_heartbeat=lambda period_s, n=node: self._set_heartbeat(n, period_s),
+            )
+            co.set_default(OdIndex.PRODUCER_HEARTBEAT_TIME, 0, round(period * 1e3))
+            if is_drive:
+                co.set_default(OdIndex.MOTOR_RATED_TORQUE, 0, round(cfg.drives.rated_torque_nm * 1e3))
+            node.mode_of_operation = co.mode
+            self.canopen[node.node_id] = co
+            self._hb_period_s[node.node_id] = period
+            self._next_hb[node.node_id] = 0.0
+            wire = self._wire_drives if is_drive else self._wire_cyl
+            self._sdo_routes[(wire, sdo_rx_id(node.node_id))] = node
+
+    def _set_mode(self, node: WheelDrive | CylinderDrive, mode: int) -> None:
+        node.mode_of_operation = mode
+        self.stats["mode_changes"] += 1
+
+    def _set_heartbeat(self, node: WheelDrive | CylinderDrive, period_s: float) -> None:
+        self._hb_period_s[node.node_id] = period_s
+        self._next_hb[node.node_id] = self.t_s + period_s
+
+    def _reset_canopen(self, node: WheelDrive | CylinderDrive) -> None:
+        """NMT reset of ``node``: its object dictionary back to the defaults (mode, heartbeat, PDOs)."""
+        co = self.canopen[node.node_id]
+        co.reset()
+        node.mode_of_operation = co.mode
+        self._hb_period_s[node.node_id] = int(co.od.value(OdIndex.PRODUCER_HEARTBEAT_TIME)) * 1e-3
+
+    def _on_sdo(self, bus: str, node: WheelDrive | CylinderDrive, msg: can.Message) -> None:
+        co = self.canopen[node.node_id]
+        co.od.set(OdIndex.STATUSWORD, 0, node.sm.statusword())
+        co.od.set(OdIndex.ERROR_REGISTER, 0, error_register(node.sm.error_code))
+        answer = co.handle_sdo(bytes(msg.data))
+        self.stats["sdo_rx"] += 1
+        if answer is not None:
+            reply = can.Message(arbitration_id=sdo_tx_id(node.node_id), data=answer, is_extended_id=False)
+            self.stats["tx:sdo"] += self.buses.send(bus, reply)
 
     # ---- public ---------------------------------------------------------------------------------
     @property
@@ -377,6 +437,17 @@ class Emulator:
     def handle(self, bus: str, msg: can.Message) -> None:
         """Decode and act on one received frame. Never raises for bad input (counted in ``stats``)."""
         self.stats["rx"] += 1
+        if not msg.is_extended_id and COB_SDO_RX < msg.arbitration_id <= COB_SDO_RX + 0x7F:
+            node = (
+                self._sdo_routes.get((self._wire(bus), msg.arbitration_id)) if bus in self.cfg.buses else None
+            )
+            if node is not None and not msg.is_remote_frame and not msg.is_error_frame:
+                try:
+                    self._on_sdo(bus, node, msg)
+                except Exception as exc:  # noqa: BLE001 - a bad frame must never stop the plant
+                    self.stats["handler_error:sdo"] += 1
+                    log.warning("SDO frame on bus %s not handled: %s", bus, exc)
+                return
         d = self.codec.decode(msg, bus)
         if d is None:
             self.stats["rx_dropped"] += 1
@@ -427,6 +498,7 @@ class Emulator:
                 self.stats["bad_nmt_command"] += 1
                 return
             if node.nmt.boot_pending:  # the command was a reset: power-on state, boot-up message
+                self._reset_canopen(node)
                 if isinstance(node, CylinderDrive):
                     node.hold_m = self._cylinder_actual(node)
                     self._targets_dirty = True
@@ -531,19 +603,16 @@ class Emulator:
 
     def _periodic(self, t: float, state: np.ndarray) -> None:
         """Heartbeats, INS outputs and the per-period hook due at plant time ``t`` (plant ``state`` then)."""
-        for group, nodes, period in (
-            ("drives", self.drives, self.cfg.drives.heartbeat_period_s),
-            ("cylinders", [c for leg in self.cylinders for c in leg], self.cfg.cylinders.heartbeat_period_s),
-        ):
-            if t + 1e-9 >= self._next_hb[group]:
-                self._next_hb[group] += period * max(1, math.floor((t - self._next_hb[group]) / period) + 1)
-                bus_group = "drive" if group == "drives" else "cylinder"
-                for node in nodes:
-                    self._send(
-                        bus_group,
-                        lambda n=node: self.codec.encode_heartbeat(n.node_id, int(n.nmt.state)),
-                        "heartbeat",
-                    )
+        for node in self._all_nodes():  # each node at its producer heartbeat time (0x1017)
+            n = node.node_id
+            period = self._hb_period_s[n]
+            if period > 0 and t + 1e-9 >= self._next_hb[n]:
+                self._next_hb[n] += period * max(1, math.floor((t - self._next_hb[n]) / period) + 1)
+                self._send(
+                    self._bus_of(node),
+                    lambda node=node: self.codec.encode_heartbeat(node.node_id, int(node.nmt.state)),
+                    "heartbeat",
+                )
         ph = self.physics
         for name, sol in self.ins.measure(t, state, ph.grade_rad, ph.elevation_m):
             self._send_ins(name, sol)
@@ -583,17 +652,12 @@ class Emulator:
                     continue
                 tp = drive.sample(t)
                 n = drive.node_id
-                self._send(
-                    "drive",
-                    lambda n=n, tp=tp: self.codec.encode_drive_status(n, tp.statusword, tp.torque_actual_nm),
-                    "tpdo",
-                )
-                self._send(
-                    "drive",
-                    lambda n=n, tp=tp: self.codec.encode_drive_motion(
-                        n, tp.wheel_speed_rad_s, tp.wheel_angle_rad
-                    ),
-                    "tpdo",
+                self._send_node_tpdos(
+                    drive,
+                    lambda n=n, tp=tp: [
+                        self.codec.encode_drive_status(n, tp.statusword, tp.torque_actual_nm),
+                        self.codec.encode_drive_motion(n, tp.wheel_speed_rad_s, tp.wheel_angle_rad),
+                    ],
                 )
         if wire == self._wire_cyl:
             pos = self.physics.cylinder_positions_m
@@ -603,13 +667,31 @@ class Emulator:
                         continue
                     tp = c.sample(float(pos[li, ci]))
                     n = c.node_id
-                    self._send(
-                        "cylinder",
-                        lambda n=n, tp=tp: self.codec.encode_cylinder_status(
-                            n, tp.statusword, tp.position_actual_m
-                        ),
-                        "tpdo",
+                    self._send_node_tpdos(
+                        c,
+                        lambda n=n, tp=tp: [
+                            self.codec.encode_cylinder_status(n, tp.statusword, tp.position_actual_m)
+                        ],
                     )
+
+    def _send_node_tpdos(
+        self, node: WheelDrive | CylinderDrive, make: Callable[[], list[can.Message]]
+    ) -> None:
+        """The node's TPDOs: the codec encodes the DBC frames (TPDO1, TPDO2, ...); the node's TPDO
+        communication and mapping objects decide which go out and how they are packed."""
+        try:
+            msgs = make()
+        except ValueError as exc:
+            self.stats["encode_error:tpdo"] += 1
+            log.debug("cannot encode tpdo: %s", exc)
+            return
+        frames = {i + 1: (m.arbitration_id, bytes(m.data)) for i, m in enumerate(msgs)}
+        out = [
+            can.Message(arbitration_id=cob, data=data, is_extended_id=False)
+            for cob, data in self.canopen[node.node_id].tpdo_frames(frames)
+        ]
+        if out:
+            self.stats["tx:tpdo"] += self.buses.send(self._bus_name(node), out)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _all_nodes(self) -> list[WheelDrive | CylinderDrive]:
@@ -617,6 +699,9 @@ class Emulator:
 
     def _bus_of(self, node: WheelDrive | CylinderDrive) -> str:
         return "cylinder" if isinstance(node, CylinderDrive) else "drive"
+
+    def _bus_name(self, node: WheelDrive | CylinderDrive) -> str:
+        return self.cfg.cylinders.bus if isinstance(node, CylinderDrive) else self.cfg.drives.bus
 
     def _boot_up(self, node: WheelDrive | CylinderDrive) -> None:
         node.nmt.boot_pending = False
