@@ -54,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
     from hil_gateway.errors import ConfigError
     from hil_gateway.perception.zenoh_link import ZenohConfigError
     from hil_gateway.rt import RtError, apply_rt, freeze_gc
+    from hil_gateway.service.commissioning import CommissioningError, commission
     from hil_gateway.service.runner import make_scheduler, open_service, serve
     from hil_gateway.traces.telemetry import Telemetry
     from hil_gateway.world.scenario import load_scenario
@@ -90,6 +91,14 @@ def run(args: argparse.Namespace) -> int:
             buses = ", ".join(f"{n}={b.interface}:{b.channel}" for n, b in can_cfg.buses.items())
             print(f"hil-gateway run: cannot open the CAN buses ({buses}) or zenoh: {exc}", file=sys.stderr)
             return 2
+        if cfg.commissioning.enabled:  # identity, PDO mapping, heartbeat, mode by SDO, before NMT start
+            try:
+                reports = commission(can_cfg, cfg.commissioning, gw.buses, gw.pump, gw.apply_frame)
+            except CommissioningError as exc:
+                print(f"hil-gateway run: commissioning failed, not starting: {exc}", file=sys.stderr)
+                return 2
+            for r in reports:
+                print(f"hil-gateway run: commissioned {r.line()}", flush=True)
         if args.out is not None:  # the cycle records -> MCAP + wide CSV, written off the control thread
             try:
                 telemetry = Telemetry(args.out, scenario)

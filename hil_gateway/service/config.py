@@ -14,6 +14,7 @@ from hil_gateway.errors import ConfigError
 from hil_gateway.perception.obstacles import PerceptionConfig
 from hil_gateway.resources import data_path
 from hil_gateway.service.can_monitor import CanMonitorConfig
+from hil_gateway.service.commissioning import CommissioningConfig
 from hil_gateway.service.supervisor import SupervisorConfig
 from hil_gateway.tomlconf import Checks, Table, read_toml
 
@@ -55,6 +56,8 @@ class ServiceConfig:
         perception: acceptance and hold time of obstacle events.
         can_monitor: reactions to duplicate producers, foreign NMT / master frames, EMCY frames
             (``[service.can_monitor]``, service.can_monitor).
+        commissioning: SDO commissioning of the nodes at start-up (``[service.commissioning]``,
+            service.commissioning: identity, PDO mapping, heartbeat time, mode of operation).
         perception_required: "behaviour" (a safe stop when perception is lost while a behaviour other than
             plain tracking is active), "always", or "never".
         brake_gain_nm_per_radps: controlled stop: u_i = -gain * w_i while stopping (0: plain zero torque).
@@ -87,6 +90,7 @@ class ServiceConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     can_monitor: CanMonitorConfig = field(default_factory=CanMonitorConfig)
+    commissioning: CommissioningConfig = field(default_factory=CommissioningConfig)
     perception_required: str = "behaviour"
     brake_gain_nm_per_radps: float = 0.1
     brake_torque_max_nm: float = 1.5
@@ -135,6 +139,7 @@ NESTED = {
     "supervisor": SupervisorConfig,
     "perception": PerceptionConfig,
     "can_monitor": CanMonitorConfig,
+    "commissioning": CommissioningConfig,
 }
 
 

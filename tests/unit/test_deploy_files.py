@@ -115,7 +115,7 @@ def test_example_gateway_toml_lists_and_documents_every_option():
         want |= {f"can.{section}.{f.name}" for f in dataclasses.fields(cls)}
     for bus in ("drive", "leg"):
         want |= {f"can.buses.{bus}.{f.name}" for f in dataclasses.fields(BusConfig) if f.name != "kwargs"}
-    nested = {"timeouts", "supervisor", "perception", "can_monitor"}
+    nested = {"timeouts", "supervisor", "perception", "can_monitor", "commissioning"}
     for f in dataclasses.fields(ServiceConfig):
         if f.name in nested:
             cls = type(getattr(ServiceConfig(), f.name))
