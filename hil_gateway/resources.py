@@ -27,3 +27,18 @@ def dbc_dir() -> Path:
     if checkout.is_dir():
         return checkout
     return Path(sys.prefix) / "share" / "hil-gateway" / "dbc"
+
+
+def eds_dir() -> Path:
+    """Folder holding the EDS files (CiA 306) of the drive and cylinder nodes.
+
+    Order: ``$HIL_GATEWAY_EDS_DIR``; the source checkout's top-level ``eds/``; the installed copy in
+    ``<prefix>/share/hil-gateway/eds``.
+    """
+    env = os.environ.get("HIL_GATEWAY_EDS_DIR")
+    if env:
+        return Path(env)
+    checkout = _PKG_DIR.parent / "eds"
+    if checkout.is_dir():
+        return checkout
+    return Path(sys.prefix) / "share" / "hil-gateway" / "eds"

@@ -47,13 +47,16 @@ from hil_gateway.can.sdo import (
     segmented_upload_response,
     upload_segment_response,
 )
+from hil_gateway.errors import HilError
 
 _TPDO_COM = range(0x1800, 0x1A00)
 _TPDO_MAP = range(0x1A00, 0x1C00)
 MAX_PDO_BITS = 64
 
 
-class _Abort(Exception):
+class _Abort(HilError):
+    """An SDO request the server refuses (internal: answered with an abort frame, never raised out)."""
+
     def __init__(self, code: int) -> None:
         super().__init__(f"0x{code:08X}")
         self.code = code

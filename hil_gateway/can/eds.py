@@ -10,15 +10,13 @@
 from __future__ import annotations
 
 import configparser
-import os
 import re
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hil_gateway.can.cia402 import ModeOfOperation, OdIndex, pdo_map_entry, supported_modes_bits
 from hil_gateway.errors import HilError
-from hil_gateway.resources import dbc_dir
+from hil_gateway.resources import eds_dir as eds_dir  # re-exported: where the EDS files are
 
 _M = ModeOfOperation
 _I = OdIndex
@@ -99,18 +97,6 @@ CYLINDER_PDOS = NodePdos(
 
 DRIVE_EDS = "wheel_drive.eds"
 CYLINDER_EDS = "cylinder.eds"
-
-
-def eds_dir() -> Path:
-    """Folder holding the EDS files: ``$HIL_GATEWAY_EDS_DIR``; the checkout's ``eds/`` (next to ``dbc/``);
-    the installed copy in ``<prefix>/share/hil-gateway/eds``."""
-    env = os.environ.get("HIL_GATEWAY_EDS_DIR")
-    if env:
-        return Path(env)
-    checkout = dbc_dir().parent / "eds"
-    if checkout.is_dir():
-        return checkout
-    return Path(sys.prefix) / "share" / "hil-gateway" / "eds"
 
 
 # --------------------------------------------------------------------------------------- data types
