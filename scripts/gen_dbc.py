@@ -33,6 +33,8 @@ from hil_gateway.can.cia402 import (  # noqa: E402
     emcy_id,
     heartbeat_id,
     rpdo_id,
+    sdo_rx_id,
+    sdo_tx_id,
     tpdo_id,
 )
 from hil_gateway.can.config import CanConfig, load_can_config  # noqa: E402
@@ -240,6 +242,27 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
             f"EMCY, on event. Source: {SRC_CIA301}.",
         )
     )
+    for name, cob, sender, rx, what in (
+        ("SDO_RX", sdo_rx_id(node), "GATEWAY", [dev], "request to the node (client -> server)"),
+        ("SDO_TX", sdo_tx_id(node), dev, receivers, "the node's answer (server -> client)"),
+    ):
+        msgs.append(
+            Msg(
+                f"{prefix}_{name}",
+                cob,
+                8,
+                sender,
+                rx,
+                [
+                    Sig("Command", 0, 8, comment="command specifier byte (ccs / scs, e, s, n bits)"),
+                    Sig("Index", 8, 16, comment="object index (initiate, expedited and abort frames)"),
+                    Sig("SubIndex", 24, 8, comment="object sub-index"),
+                    Sig("Data", 32, 32, comment="expedited data or abort code (little-endian)"),
+                ],
+                f"SDO {what}, on demand (commissioning). The layout of initiate, expedited and abort "
+                f"frames; a segment carries 7 data bytes after the command byte. Source: {SRC_CIA301}.",
+            )
+        )
     msgs.append(
         Msg(
             f"{prefix}_HEARTBEAT",

@@ -28,6 +28,8 @@ from hil_gateway.can.cia402 import (
     emcy_id,
     heartbeat_id,
     rpdo_id,
+    sdo_rx_id,
+    sdo_tx_id,
     tpdo_id,
 )
 from hil_gateway.can.config import CanConfig
@@ -59,10 +61,14 @@ TEMPLATES = (
     "DRIVE1_TPDO2",
     "DRIVE1_EMCY",
     "DRIVE1_HEARTBEAT",
+    "DRIVE1_SDO_RX",
+    "DRIVE1_SDO_TX",
     "LEG1_CYL1_RPDO1",
     "LEG1_CYL1_TPDO1",
     "LEG1_CYL1_EMCY",
     "LEG1_CYL1_HEARTBEAT",
+    "LEG1_CYL1_SDO_RX",
+    "LEG1_CYL1_SDO_TX",
     "INSPVACMP",
     "GNSS_POSITION_RAPID",
     "GNSS_COG_SOG_RAPID",
@@ -292,6 +298,8 @@ class Codec:
             (_tpdo2_id, "TPDO2", "drive_motion"),
             (emcy_id, "EMCY", "emcy"),
             (heartbeat_id, "HEARTBEAT", "heartbeat"),
+            (sdo_rx_id, "SDO_RX", "sdo_request"),
+            (sdo_tx_id, "SDO_TX", "sdo_response"),
         )
         for i, node in enumerate(cfg.drives.nodes, start=1):
             for cob_of, suffix, kind in drive_frames:
@@ -306,6 +314,8 @@ class Codec:
             (tpdo_id, "TPDO1", "cylinder_status"),
             (emcy_id, "EMCY", "emcy"),
             (heartbeat_id, "HEARTBEAT", "heartbeat"),
+            (sdo_rx_id, "SDO_RX", "sdo_request"),
+            (sdo_tx_id, "SDO_TX", "sdo_response"),
         )
         for li, leg in enumerate(cfg.cylinders.nodes, start=1):
             for ci, node in enumerate(leg, start=1):
@@ -449,6 +459,13 @@ class Codec:
             return {
                 word.lower(): raw[word],
                 "position_m": p(raw, key) / self.cfg.cylinders.increments_per_m,
+            }
+        if kind in ("sdo_request", "sdo_response"):  # raw protocol fields (hil_gateway.can.sdo parses them)
+            return {
+                "command": raw["Command"],
+                "index": raw["Index"],
+                "subindex": raw["SubIndex"],
+                "data": raw["Data"],
             }
         if kind == "heartbeat":
             state = raw["NMTState"]

@@ -12,7 +12,9 @@ kind                   what
                        each SYNC once, so a late answer bunched with the next one is no excess
 ``foreign_nmt``        an NMT command frame: the gateway is the only NMT master, and it never
                        receives its own frames
-``foreign_master``     SYNC, drive / cylinder RPDOs or the GATEWAY_STATUS frame from someone else
+``foreign_master``     SYNC, drive / cylinder RPDOs or the GATEWAY_STATUS frame from someone else, or
+                       an SDO request to a node while the gateway runs (someone reconfiguring a drive:
+                       its commissioning is over before the first cycle)
 ``emcy``               an EMCY frame (code and node counted; code 0x0000 "error reset" is counted
                        apart and is never a cause)
 =====================  ===========================================================================
@@ -32,7 +34,7 @@ from typing import Any
 
 REACTIONS = ("count", "safe_stop")
 KINDS = ("duplicate_producer", "foreign_nmt", "foreign_master", "emcy")
-FOREIGN_MASTER_KINDS = ("sync", "drive_command", "cylinder_command", "gateway_status")
+FOREIGN_MASTER_KINDS = ("sync", "drive_command", "cylinder_command", "gateway_status", "sdo_request")
 MAX_KEYS = 512  # distinct (node, code) keys counted; beyond, EMCY frames are counted under (node, -1)
 KEPT = 64  # newest NMT / foreign-master / duplicate events kept in full
 EMCY_KEPT = 256  # newest EMCY frames kept in full; every one is counted per (device, code)

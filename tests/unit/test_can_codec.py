@@ -434,3 +434,24 @@ def test_each_bad_status_frame_is_counted_under_one_reason(data: bytes) -> None:
     rx = Codec(CFG)
     out = rx.decode(can.Message(arbitration_id=0x120, data=data, is_extended_id=False), "drive")
     assert sum(rx.errors.values()) == (0 if out is not None else 1), dict(rx.errors)
+
+
+def test_sdo_frames_decode_as_their_node_request_and_response():
+    from hil_gateway.can.sdo import SdoAbort, abort_frame, expedited_upload_response, upload_request
+
+    cfg = CFG
+    codec = Codec(cfg)
+    node = cfg.cylinders.nodes[1][2]  # leg 2, cylinder 3
+    req = can.Message(arbitration_id=0x600 + node, data=upload_request(0x1018, 1), is_extended_id=False)
+    d = codec.decode(req, cfg.cylinders.bus)
+    assert (d.kind, d.device, d.node) == ("sdo_request", "leg2.cyl3", node)
+    assert d.signals == {"command": 0x40, "index": 0x1018, "subindex": 1, "data": 0}
+    ans = expedited_upload_response(0x6061, 0, bytes([10]))
+    d = codec.decode(
+        can.Message(arbitration_id=0x580 + cfg.drives.nodes[0], data=ans, is_extended_id=False), "drive"
+    )
+    assert (d.kind, d.device, d.signals["index"], d.signals["data"]) == ("sdo_response", "drive1", 0x6061, 10)
+    abort = abort_frame(0x2000, 0, SdoAbort.OBJECT_DOES_NOT_EXIST)
+    d = codec.decode(can.Message(arbitration_id=0x580 + node, data=abort, is_extended_id=False), "leg")
+    assert d.signals["command"] == 0x80 and d.signals["data"] == int(SdoAbort.OBJECT_DOES_NOT_EXIST)
+    assert not codec.errors
