@@ -9,6 +9,7 @@ t                       (n,)      cycle time, s
 x                       (n, 10)   state at the cycle (X, Y, psi, vx, vy, r, w1..w4): the plant's true
                                   state where the run knows it, else the measured one
 x_meas                  (n, 10)   the state the controller was given (measured / estimated)
+x_std                   (n, 3)    the estimator's 1-sigma of x_meas's X m, Y m, yaw rad (nan: none)
 x_ref                   (n, 3)    reference [X m, Y m, yaw rad]
 error                   (n, 3)    e = x - x* [X m, Y m, yaw rad] (yaw wrapped), on ``x``
 u                       (n, 4)    motor torque commands, N m
@@ -232,10 +233,13 @@ def compute_metrics(log: RunLog, scenario, completed: bool, dt_s: float = 0.02, 
 
 
 def write_log(log: RunLog, out_dir: Path) -> Path:
-    """Write the per-cycle arrays to run_log.npz (numpy; behaviour as strings) and return its path."""
+    """Write the per-cycle arrays to run_log.npz (numpy; behaviour as strings; the wheel radius, m, as a
+    scalar ``wheel_radius_m`` when known) and return its path."""
     out_dir.mkdir(parents=True, exist_ok=True)
     a = log.arrays()
     a["behaviour"] = np.array(a["behaviour"], dtype=str)
+    if log.wheel_radius_m is not None:
+        a["wheel_radius_m"] = np.array(float(log.wheel_radius_m))
     p = out_dir / "run_log.npz"
     np.savez_compressed(p, **a)
     return p
@@ -394,7 +398,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
             if i == 2:
                 err = np.remainder(err + np.pi, 2.0 * np.pi) - np.pi
             ax[i].plot(t, err * k, "b", lw=0.8, label=f"estimate - true {name}")
-            sd = a["x_std"][:, i] * k
+            sd = a["x_std"][:, i] * k if "x_std" in a else np.full(len(t), np.nan)
             if np.any(np.isfinite(sd)):
                 ax[i].fill_between(
                     t, -2 * sd, 2 * sd, color="tab:orange", alpha=0.3, label="+-2 sigma (covariance)"

@@ -234,6 +234,8 @@ class _SavedLog:
         with np.load(path) as z:
             self._a = {k: z[k] for k in z.files}
         self._a["behaviour"] = list(self._a.get("behaviour", []))
+        r_w = self._a.pop("wheel_radius_m", None)
+        self.wheel_radius_m = float(r_w) if r_w is not None else None
         self.scenario, self.controller, self.solver = scenario, controller, solver
 
     def arrays(self) -> dict:
