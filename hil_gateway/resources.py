@@ -14,31 +14,24 @@ def data_path(*parts: str) -> Path:
     return _PKG_DIR.joinpath("data", *parts)
 
 
-def dbc_dir() -> Path:
-    """Folder holding the DBC files.
-
-    Order: ``$HIL_GATEWAY_DBC_DIR``; the source checkout's top-level ``dbc/``; the installed copy in
-    ``<prefix>/share/hil-gateway/dbc``.
-    """
-    env = os.environ.get("HIL_GATEWAY_DBC_DIR")
+def _shipped_folder(name: str, env_var: str) -> Path:
+    """``$env_var``; else the checkout's top-level ``name/``; else ``<prefix>/share/hil-gateway/name``."""
+    env = os.environ.get(env_var)
     if env:
         return Path(env)
-    checkout = _PKG_DIR.parent / "dbc"
+    checkout = _PKG_DIR.parent / name
     if checkout.is_dir():
         return checkout
-    return Path(sys.prefix) / "share" / "hil-gateway" / "dbc"
+    return Path(sys.prefix) / "share" / "hil-gateway" / name
+
+
+def dbc_dir() -> Path:
+    """Folder holding the DBC files: ``$HIL_GATEWAY_DBC_DIR``, the checkout's ``dbc/``, or the installed copy
+    in ``<prefix>/share/hil-gateway/dbc``."""
+    return _shipped_folder("dbc", "HIL_GATEWAY_DBC_DIR")
 
 
 def eds_dir() -> Path:
-    """Folder holding the EDS files (CiA 306) of the drive and cylinder nodes.
-
-    Order: ``$HIL_GATEWAY_EDS_DIR``; the source checkout's top-level ``eds/``; the installed copy in
-    ``<prefix>/share/hil-gateway/eds``.
-    """
-    env = os.environ.get("HIL_GATEWAY_EDS_DIR")
-    if env:
-        return Path(env)
-    checkout = _PKG_DIR.parent / "eds"
-    if checkout.is_dir():
-        return checkout
-    return Path(sys.prefix) / "share" / "hil-gateway" / "eds"
+    """Folder holding the EDS files (CiA 306) of the drive and cylinder nodes: ``$HIL_GATEWAY_EDS_DIR``, the
+    checkout's ``eds/``, or the installed copy in ``<prefix>/share/hil-gateway/eds``."""
+    return _shipped_folder("eds", "HIL_GATEWAY_EDS_DIR")
