@@ -227,7 +227,12 @@ def test_record_two_vcan_buses_with_kernel_timestamps(tmp_path, vcan0, vcan1):
         text=True,
     )
     try:
-        time.sleep(2.0)
+        # until the recorder says it is recording (its sockets are bound then; a fixed sleep was too short
+        # for its start-up in User-Mode Linux once)
+        line = rec.stderr.readline()
+        while line.startswith("record: warning:"):  # the unnamed channels' bus-map warnings come first
+            line = rec.stderr.readline()
+        assert line.startswith("recording "), line
         t_send = []
         with (
             can.Bus(interface="socketcan", channel=vcan0) as b0,
