@@ -301,6 +301,7 @@ class Emulator:
         self._next_period_s = self.period_s
         self._hb_period_s: dict[int, float] = {}  # producer heartbeat time per node (0x1017), s; 0: off
         self._next_hb: dict[int, float] = {}
+        self._hb_due_s = 0.0  # earliest next heartbeat of any node, s (-inf: recompute)
         self.canopen: dict[int, CanopenNode] = {}
         # (physical wire, SDO request COB-ID) -> node: a node answers SDO on its own wire only
         self._sdo_routes: dict[tuple[Wire, int], WheelDrive | CylinderDrive] = {}
@@ -344,6 +345,7 @@ class Emulator:
     def _set_heartbeat(self, node: WheelDrive | CylinderDrive, period_s: float) -> None:
         self._hb_period_s[node.node_id] = period_s
         self._next_hb[node.node_id] = self.t_s + period_s
+        self._hb_due_s = -math.inf
 
     def _reset_canopen(self, node: WheelDrive | CylinderDrive) -> None:
         """NMT reset of ``node``: its object dictionary back to the defaults (mode, heartbeat, PDOs)."""
@@ -351,9 +353,11 @@ class Emulator:
         co.reset()
         node.mode_of_operation = co.mode
         self._hb_period_s[node.node_id] = int(co.od.value(OdIndex.PRODUCER_HEARTBEAT_TIME)) * 1e-3
+        self._hb_due_s = -math.inf
 
     def _on_sdo(self, bus: str, node: WheelDrive | CylinderDrive, msg: can.Message) -> None:
         co = self.canopen[node.node_id]
+        co.store_tpdo_values()  # what the TPDOs carried, then the live values over them
         co.od.set(OdIndex.STATUSWORD, 0, node.sm.statusword())
         co.od.set(OdIndex.ERROR_REGISTER, 0, error_register(node.sm.error_code))
         answer = co.handle_sdo(bytes(msg.data))
@@ -603,16 +607,8 @@ class Emulator:
 
     def _periodic(self, t: float, state: np.ndarray) -> None:
         """Heartbeats, INS outputs and the per-period hook due at plant time ``t`` (plant ``state`` then)."""
-        for node in self._all_nodes():  # each node at its producer heartbeat time (0x1017)
-            n = node.node_id
-            period = self._hb_period_s[n]
-            if period > 0 and t + 1e-9 >= self._next_hb[n]:
-                self._next_hb[n] += period * max(1, math.floor((t - self._next_hb[n]) / period) + 1)
-                self._send(
-                    self._bus_of(node),
-                    lambda node=node: self.codec.encode_heartbeat(node.node_id, int(node.nmt.state)),
-                    "heartbeat",
-                )
+        if t + 1e-9 >= self._hb_due_s:
+            self._send_heartbeats(t)
         ph = self.physics
         for name, sol in self.ins.measure(t, state, ph.grade_rad, ph.elevation_m):
             self._send_ins(name, sol)
@@ -624,6 +620,21 @@ class Emulator:
                 except Exception as exc:  # noqa: BLE001 - a hook must not stop the plant
                     self.stats["on_period_error"] += 1
                     log.warning("on_period hook failed: %s", exc)
+
+    def _send_heartbeats(self, t: float) -> None:
+        """The heartbeat of each node whose producer heartbeat time (0x1017) is due at ``t``."""
+        for node in self._all_nodes():
+            n = node.node_id
+            period = self._hb_period_s[n]
+            if period > 0 and t + 1e-9 >= self._next_hb[n]:
+                self._next_hb[n] += period * max(1, math.floor((t - self._next_hb[n]) / period) + 1)
+                self._send(
+                    self._bus_of(node),
+                    lambda node=node: self.codec.encode_heartbeat(node.node_id, int(node.nmt.state)),
+                    "heartbeat",
+                )
+        due = [self._next_hb[n] for n, period in self._hb_period_s.items() if period > 0]
+        self._hb_due_s = min(due, default=math.inf)
 
     def _send_ins(self, name: str, sol: InsSolution) -> None:
         self.last_ins = sol if name == "inspvacmp" else self.last_ins
@@ -645,19 +656,23 @@ class Emulator:
             )
 
     def _send_tpdos(self, wire: Wire) -> None:
+        """Every node's TPDOs for the SYNC on ``wire``, in one ``send`` per bus (one system call on
+        SocketCAN)."""
         t = self.t_s
+        out: dict[str, list[can.Message]] = {}
         if wire == self._wire_drives:
             for drive in self.drives:
                 if not drive.nmt.pdo_enabled:
                     continue
                 tp = drive.sample(t)
                 n = drive.node_id
-                self._send_node_tpdos(
+                self._node_tpdos(
                     drive,
                     lambda n=n, tp=tp: [
                         self.codec.encode_drive_status(n, tp.statusword, tp.torque_actual_nm),
                         self.codec.encode_drive_motion(n, tp.wheel_speed_rad_s, tp.wheel_angle_rad),
                     ],
+                    out,
                 )
         if wire == self._wire_cyl:
             pos = self.physics.cylinder_positions_m
@@ -667,18 +682,25 @@ class Emulator:
                         continue
                     tp = c.sample(float(pos[li, ci]))
                     n = c.node_id
-                    self._send_node_tpdos(
+                    self._node_tpdos(
                         c,
                         lambda n=n, tp=tp: [
                             self.codec.encode_cylinder_status(n, tp.statusword, tp.position_actual_m)
                         ],
+                        out,
                     )
+        for bus, frames in out.items():
+            self.stats["tx:tpdo"] += self.buses.send(bus, frames)
 
-    def _send_node_tpdos(
-        self, node: WheelDrive | CylinderDrive, make: Callable[[], list[can.Message]]
+    def _node_tpdos(
+        self,
+        node: WheelDrive | CylinderDrive,
+        make: Callable[[], list[can.Message]],
+        out: dict[str, list[can.Message]],
     ) -> None:
-        """The node's TPDOs: the codec encodes the DBC frames (TPDO1, TPDO2, ...); the node's TPDO
-        communication and mapping objects decide which go out and how they are packed."""
+        """The node's TPDOs, added to ``out`` (by bus): the codec encodes the DBC frames (TPDO1, TPDO2,
+        ...); the node's TPDO communication and mapping objects decide which go out and how they are
+        packed."""
         try:
             msgs = make()
         except ValueError as exc:
@@ -686,12 +708,13 @@ class Emulator:
             log.debug("cannot encode tpdo: %s", exc)
             return
         frames = {i + 1: (m.arbitration_id, bytes(m.data)) for i, m in enumerate(msgs)}
-        out = [
-            can.Message(arbitration_id=cob, data=data, is_extended_id=False)
-            for cob, data in self.canopen[node.node_id].tpdo_frames(frames)
-        ]
-        if out:
-            self.stats["tx:tpdo"] += self.buses.send(self._bus_name(node), out)
+        as_encoded = {frame: m for frame, m in zip(frames.values(), msgs, strict=True)}
+        for cob, data in self.canopen[node.node_id].tpdo_frames(frames):
+            # a TPDO as the codec built it goes out as that frame; a remapped one as a new frame
+            m = as_encoded.get((cob, data)) or can.Message(
+                arbitration_id=cob, data=data, is_extended_id=False
+            )
+            out.setdefault(self._bus_name(node), []).append(m)
 
     # ---- helpers --------------------------------------------------------------------------------
     def _all_nodes(self) -> list[WheelDrive | CylinderDrive]:

@@ -33,7 +33,7 @@ import numpy as np
 
 from hil_gateway.model.dynamics import N_X, make_plant_step
 from hil_gateway.model.params import RobotParams
-from hil_gateway.model.stewart import LegKinematicsError, LegPose, leg_fk, leg_geometries, leg_ik
+from hil_gateway.model.stewart import LegFkSolver, LegKinematicsError, LegPose, leg_geometries, leg_ik
 from plant_emulator.cylinder import follow_target
 
 _SIDE = (1.0, 1.0, -1.0, -1.0)  # W1 FL, W2 RL, W3 FR, W4 RR: +1 left
@@ -72,6 +72,7 @@ class _Legs:
 
     def __init__(self, params: RobotParams) -> None:
         self.geoms = leg_geometries(params)
+        self._fk = [LegFkSolver(g) for g in self.geoms]
         nominal = LegPose()
         self.nominal_elongations = np.array([leg_ik(nominal, g) for g in self.geoms])
         self.poses: list[LegPose] = [nominal for _ in range(4)]
@@ -85,7 +86,7 @@ class _Legs:
         failed = []
         for i in legs:
             try:
-                self.poses[i] = leg_fk(elongations_m[i], self.geoms[i], guess=self.poses[i])
+                self.poses[i] = self._fk[i].solve(elongations_m[i], guess=self.poses[i])
             except LegKinematicsError:
                 failed.append(int(i))
         return failed

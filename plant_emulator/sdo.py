@@ -90,6 +90,8 @@ class CanopenNode:
     on_heartbeat: Callable[[float], None] = lambda period_s: None
     stats: Counter = field(default_factory=Counter)
     _upload: _Upload | None = None
+    _tpdo_data: dict[int, bytes] = field(default_factory=dict)  # the last TPDO frames, not yet in the OD
+    _tpdo_plan: dict[int, tuple[int, bool]] | None = None  # PDO number -> (COB-ID object, default?)
 
     @classmethod
     def from_eds(
@@ -113,11 +115,13 @@ class CanopenNode:
         e = self.od.get(index, subindex)
         if e is not None:
             e.value = e.default = value
+            self._tpdo_plan = None
 
     def reset(self) -> None:
         """NMT reset: every object back to its default, no transfer pending."""
         self.od.reset()
         self._upload = None
+        self._tpdo_plan = None
 
     @property
     def mode(self) -> int:
@@ -131,6 +135,7 @@ class CanopenNode:
         if req is None:
             self.stats["sdo_bad_length"] += 1
             return None
+        self.store_tpdo_values()  # an upload reads what the TPDOs last carried
         if req.ccs == CCS_ABORT:
             self._upload = None
             self.stats["sdo_client_abort"] += 1
@@ -206,6 +211,8 @@ class CanopenNode:
             raise _Abort(SdoAbort.VALUE_RANGE)
         self._check_write(e, value)
         e.value = value
+        if e.index in _TPDO_COM or e.index in _TPDO_MAP:
+            self._tpdo_plan = None
         self._after_write(e, value)
 
     # ---- device rules -----------------------------------------------------------------------------
@@ -284,29 +291,53 @@ class CanopenNode:
                     e.value = e.data_type.decode(data[bit // 8 : (bit + bits) // 8])
                 bit += bits
 
+    def store_tpdo_values(self) -> None:
+        """Put the values the last TPDO frames carried into the object dictionary (done lazily)."""
+        if self._tpdo_data:
+            self.take_tpdo_values(self._tpdo_data)
+            self._tpdo_data = {}
+
+    def _plan(self) -> dict[int, tuple[int, bool]]:
+        """Per TPDO number: its COB-ID object (0x180x sub 1) and whether its mapping is the default one.
+        Kept until an SDO write, set_default or reset touches the objects."""
+        if self._tpdo_plan is None:
+            plan = {}
+            for p in self.default_pdos.tpdos:
+                com_index, map_index = 0x1800 + p.number - 1, 0x1A00 + p.number - 1
+                if self.od.get(com_index, 1) is None:
+                    continue
+                count = int(self.od.value(map_index, 0))
+                entries = tuple(int(self.od.value(map_index, s)) for s in range(1, count + 1))
+                plan[p.number] = (int(self.od.value(com_index, 1)), entries == p.entries)
+            self._tpdo_plan = plan
+        return self._tpdo_plan
+
     def tpdo_frames(self, frames: dict[int, tuple[int, bytes]]) -> list[tuple[int, bytes]]:
         """The TPDOs to send as (COB-ID, data): ``frames`` maps PDO number -> (default COB-ID, codec bytes).
 
         A TPDO with its EDS configuration goes out as the codec built it; a disabled one (COB-ID bit 31)
         not; a remapped one is packed from the object values in its current mapping (byte-aligned, the
-        values the codec encoded, :meth:`take_tpdo_values`).
+        values the codec encoded, :meth:`take_tpdo_values`). The values reach the object dictionary when
+        something reads them (an SDO request, a remapped TPDO), not on every SYNC.
         """
-        self.take_tpdo_values({n: d for n, (_cob, d) in frames.items()})
+        self._tpdo_data.update({n: d for n, (_cob, d) in frames.items()})
+        plan = self._plan()
         out: list[tuple[int, bytes]] = []
         for number, (cob_default, data) in sorted(frames.items()):
-            com_index, map_index = 0x1800 + number - 1, 0x1A00 + number - 1
-            if self.od.get(com_index, 1) is None:
+            if number not in plan:
                 continue
-            cob = int(self.od.value(com_index, 1))
+            cob, default_mapping = plan[number]
             if cob & PDO_COB_ID_INVALID:
                 continue
-            count = int(self.od.value(map_index, 0))
-            entries = tuple(int(self.od.value(map_index, s)) for s in range(1, count + 1))
-            if entries == self._default_tpdo(number) and cob & 0x7FF == cob_default:
+            if default_mapping and cob & 0x7FF == cob_default:
                 out.append((cob_default, data))
                 continue
+            self.store_tpdo_values()
+            map_index = 0x1A00 + number - 1
+            count = int(self.od.value(map_index, 0))
             payload = b""
-            for entry in entries:
+            for s in range(1, count + 1):
+                entry = int(self.od.value(map_index, s))
                 e = self.od.get(entry >> 16, (entry >> 8) & 0xFF)
                 if e is not None:
                     payload += e.data_type.encode(e.value)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import queue
+import select
 import time
 from collections import Counter
 from collections.abc import Iterable
@@ -16,11 +17,14 @@ from typing import Any, Protocol
 
 import can
 
+from hil_gateway.can.batch_io import SocketcanBatch, batch_io_for
 from hil_gateway.can.config import BusConfig, CanConfig
+from hil_gateway.can.local_bus import LOCAL_INTERFACE, LocalBus
 
 RECV_ERROR_PAUSE_S = 0.01  # after a failed receive, wait this long before the next try, s
 RX_QUEUE_MAX = 20_000  # frames waiting between the receive threads and the caller; more are dropped, counted
 POLL_PAUSE_S = 0.0002  # several wires read in the caller's thread: pause between rounds of polls, s
+IN_PROCESS_INTERFACES = ("virtual", LOCAL_INTERFACE)  # wires that exist only inside this process
 
 
 class BusSet(Protocol):
@@ -54,7 +58,8 @@ def with_interface(
     Args:
         interface: every bus on this python-can interface (None: each keeps its own).
         channel: every bus on this channel: both device groups on one wire (their COB-IDs are distinct by
-            the config's own check). None: each bus keeps its channel, except on ``virtual`` with a
+            the config's own check). None: each bus keeps its channel, except in-process (``virtual``,
+            ``local``) with a
             ``prefix``: one in-process channel per configured bus, ``<prefix>-<bus name>``, so parallel
             runs with different prefixes never see each other.
         leg_channel: the cylinder (leg) bus on this channel instead, when it is a bus of its own.
@@ -71,7 +76,7 @@ def with_interface(
             ch = leg_channel
         elif channel is not None:
             ch = channel
-        elif new_interface == "virtual" and prefix is not None:
+        elif new_interface in IN_PROCESS_INTERFACES and prefix is not None:
             ch = f"{prefix}-{name}"
         else:
             ch = bus.channel
@@ -81,7 +86,10 @@ def with_interface(
 
 
 def open_bus(bus_cfg: BusConfig, **overrides: Any) -> can.BusABC:
-    """``can.Bus`` for one bus configuration (bitrate only where the interface takes one)."""
+    """``can.Bus`` for one bus configuration (bitrate only where the interface takes one); interface
+    ``"local"`` is ``hil_gateway.can.local_bus.LocalBus`` (in-process, no deep copy per frame)."""
+    if bus_cfg.interface == LOCAL_INTERFACE:
+        return LocalBus(channel=bus_cfg.channel, **{**bus_cfg.kwargs, **overrides})
     kwargs: dict[str, Any] = {"interface": bus_cfg.interface, "channel": bus_cfg.channel}
     if bus_cfg.interface not in ("virtual", "socketcan", "udp_multicast"):
         kwargs["bitrate"] = bus_cfg.bitrate  # socketcan: bitrate is set with `ip link`; virtual: ignored
@@ -119,7 +127,9 @@ class CanBuses:
         self._queue: queue.Queue[tuple[str, can.Message]] = queue.Queue(maxsize=RX_QUEUE_MAX)
         self._notifiers: list[can.Notifier] = []
         self._direct: tuple[str, can.BusABC] | None = None
-        self._polled: list[tuple[str, can.BusABC]] = []
+        self._polled: list[tuple[str, can.BusABC, SocketcanBatch | None]] = []
+        # SocketCAN wires read in the caller's thread and every send: many frames per system call
+        self._batch: dict[tuple[str, str], SocketcanBatch] = {}
         try:
             for n in wanted:
                 key = cfg.buses[n].physical_key
@@ -130,11 +140,17 @@ class CanBuses:
             # one wire: ``recv`` reads the bus in the caller's thread (no receive thread handing every frame
             # over through a queue: a thread wake-up and a GIL hand-over per frame, about 3.5 ms of a
             # realtime cycle over vcan in UML, docs/service.md); several wires: one thread per wire
+            for key, bus in self._by_key.items():
+                batch = batch_io_for(bus)
+                if batch is not None:
+                    self._batch[key] = batch
             if len(self._by_key) == 1:
                 ((key, bus),) = self._by_key.items()
                 self._direct = (self._name_of_key[key], bus)
             elif not threads:
-                self._polled = [(self._name_of_key[key], bus) for key, bus in self._by_key.items()]
+                self._polled = [
+                    (self._name_of_key[key], bus, self._batch.get(key)) for key, bus in self._by_key.items()
+                ]
             else:
                 for key, bus in self._by_key.items():
                     name = self._name_of_key[key]
@@ -179,8 +195,15 @@ class CanBuses:
     def send(self, bus_name: str, msgs: can.Message | Iterable[can.Message]) -> int:
         """Send one frame or a list in order; returns how many went out. Bus errors are counted
         (``errors["send_failed:<name>"]``; receive errors: ``errors["recv_failed:<name>"]``)."""
-        bus = self.bus(bus_name)
+        key = self.cfg.buses[bus_name].physical_key
+        bus = self._by_key[key]
         items = [msgs] if isinstance(msgs, can.Message) else list(msgs)
+        batch = self._batch.get(key)
+        if batch is not None:
+            sent = batch.send(items)
+            if sent < len(items):
+                self.errors[f"send_failed:{bus_name}"] += len(items) - sent
+            return sent
         sent = 0
         for m in items:
             try:
@@ -194,8 +217,10 @@ class CanBuses:
         """Next received frame from any bus as (bus name, message), or None after ``timeout_s``."""
         if self._direct is not None:
             name, bus = self._direct
+            timeout = timeout_s if timeout_s is None else max(0.0, timeout_s)
+            batch = self._batch.get(self.cfg.buses[name].physical_key)
             try:
-                msg = bus.recv(timeout=timeout_s if timeout_s is None else max(0.0, timeout_s))
+                msg = batch.recv(timeout) if batch is not None else bus.recv(timeout=timeout)
             except can.CanError:  # e.g. the interface went down: count it, the caller retries
                 self.errors[f"recv_failed:{name}"] += 1
                 time.sleep(RECV_ERROR_PAUSE_S)
@@ -215,18 +240,26 @@ class CanBuses:
     def _poll(self, timeout_s: float | None) -> tuple[str, can.Message] | None:
         """Several wires without threads: poll each in turn until a frame arrives or ``timeout_s``."""
         end = math.inf if timeout_s is None else time.perf_counter() + timeout_s
+        sockets = [b.sock for _n, _bus, b in self._polled if b is not None]
         while True:
-            for name, bus in self._polled:
+            for name, bus, batch in self._polled:
                 try:
-                    msg = bus.recv(timeout=0.0)
+                    msg = batch.recv(0.0) if batch is not None else bus.recv(timeout=0.0)
                 except can.CanError:
                     self.errors[f"recv_failed:{name}"] += 1
                     continue
                 if msg is not None:
                     return name, msg
-            if time.perf_counter() >= end:
+            left = end - time.perf_counter()
+            if left <= 0:
                 return None
-            time.sleep(POLL_PAUSE_S)
+            if len(sockets) == len(self._polled):  # every wire batched: sleep until one has a frame
+                try:
+                    select.select(sockets, [], [], min(left, 1.0))
+                except OSError:
+                    time.sleep(POLL_PAUSE_S)
+            else:
+                time.sleep(POLL_PAUSE_S)
 
     def shutdown(self) -> None:
         """Stop the receive threads and close every bus."""

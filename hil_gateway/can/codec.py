@@ -10,6 +10,7 @@ the exact API are in docs/can-interface.md.
 from __future__ import annotations
 
 import math
+import struct
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -116,6 +117,13 @@ class _Layout:
                 hi = min(hi, math.floor((s.maximum - s.offset) / s.scale + 1e-6))
             self.bounds[s.name] = (lo, hi)
         self.scales = {s.name: (float(s.scale), float(s.offset)) for s in message.signals}
+        self._names, self._struct = byte_aligned_struct(message)
+
+    def decode(self, data: bytes) -> dict[str, int]:
+        """Raw integer of every signal (what ``message.decode(data, scaling=False)`` gives)."""
+        if self._struct is not None:
+            return dict(zip(self._names, self._struct.unpack(data), strict=True))
+        return self.message.decode(data, decode_choices=False, scaling=False)
 
     def out_of_range(self, raw: dict[str, int], checked_elsewhere: tuple[str, ...] = ()) -> str | None:
         """The first signal outside its DBC range, or None (``checked_elsewhere``: signals with a
@@ -148,7 +156,39 @@ class _Layout:
         return r
 
     def encode(self, raw: dict[str, int]) -> bytes:
+        """Data bytes of the raw signal integers (unused bits 0), as cantools' ``message.encode``."""
+        if self._struct is not None:
+            try:
+                return self._struct.pack(*[raw[n] for n in self._names])
+            except (struct.error, KeyError):
+                pass  # a value that does not fit its field: cantools says how (callers check ranges first)
         return bytes(self.message.encode(raw, scaling=False, padding=False, strict=False))
+
+
+_STRUCT_CODES = {(8, False): "B", (8, True): "b", (16, False): "H", (16, True): "h"}
+_STRUCT_CODES |= {(32, False): "I", (32, True): "i", (64, False): "Q", (64, True): "q"}
+
+
+def byte_aligned_struct(message: Any) -> tuple[tuple[str, ...], struct.Struct | None]:
+    """(signal names, ``struct.Struct``) packing the message like cantools when every signal is a plain
+    little-endian integer of 8/16/32/64 bits on a byte boundary (the PDOs, SDO, heartbeat, EMCY, status);
+    (names, None) for any other layout (the INS frames' 40-bit fields), which cantools keeps doing.
+
+    The struct is the DBC's layout read once: gaps are pad bytes, so encoding leaves unused bits 0."""
+    sigs = sorted(message.signals, key=lambda sig: sig.start)
+    names = tuple(sig.name for sig in sigs)
+    fmt, pos = "<", 0
+    for sig in sigs:
+        code = _STRUCT_CODES.get((sig.length, bool(sig.is_signed)))
+        plain = sig.byte_order == "little_endian" and not sig.is_float and sig.multiplexer_ids is None
+        if code is None or not plain or sig.start % 8 or sig.start < pos or sig.is_multiplexer:
+            return names, None
+        fmt += "x" * ((sig.start - pos) // 8) + code
+        pos = sig.start + sig.length
+    if pos > 8 * message.length:
+        return names, None
+    fmt += "x" * (message.length - pos // 8)
+    return names, struct.Struct(fmt)
 
 
 def _wrap_int32(value: int) -> int:
@@ -405,7 +445,7 @@ class Codec:
     def _raw_decode(
         self, layout: _Layout, data: bytes, checked_elsewhere: tuple[str, ...] = ()
     ) -> dict[str, int] | None:
-        raw = layout.message.decode(data, decode_choices=False, scaling=False)
+        raw = layout.decode(data)
         if layout.out_of_range(raw, checked_elsewhere) is not None:
             self.errors["out_of_range"] += 1
             return None

@@ -45,8 +45,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from hil_gateway.control.compiled import BufferedFunction, compile_function
 from hil_gateway.control.config import ControllerConfig
+from hil_gateway.model.compiled import BufferedFunction, compile_function
 from hil_gateway.model.dynamics import N_P, N_U, N_X, continuous_dynamics
 from hil_gateway.model.params import RobotParams
 
@@ -229,7 +229,7 @@ def _accumulation_step(
 class PredictionModel:
     """Implicit-Euler prediction model and its C-generated functions, built once per (params, surface, cfg).
 
-    Functions (CasADi; ``compile=True`` C-generates and builds them with gcc, hil_gateway.control.compiled):
+    Functions (CasADi; ``compile=True`` C-generates and builds them with gcc, hil_gateway.model.compiled):
         ``residual(z, x, u, p)``: G = z - x - h f(z, u, p) (the implicit-Euler equation).
         ``stage(x, z, u, p)``: [z - M^-1 G | M^-1 | M^-1 h B] at the guess z of x_{k+1}: one Newton step
             on G and the exact sensitivities (10, 15).

@@ -30,10 +30,13 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import can
 import numpy as np
 
+from hil_gateway.can.batch_io import SocketcanBatch, batch_io_for
 from hil_gateway.can.buses import with_interface
 from hil_gateway.can.config import load_can_config
+from hil_gateway.can.local_bus import LOCAL_INTERFACE
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.controller import EventMpcController
 from hil_gateway.hil.bus_plot import BusRecordLog, write_bus_plots
@@ -206,7 +209,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         tag = f"demo-{os.getpid()}-{time.monotonic_ns()}"
         # realtime: both device groups on one in-process wire, so the emulator thread can block on it
         channel = tag if opts.clock == "realtime" else None
-        can_cfg = with_interface(base_cfg, "virtual", channel=channel, prefix=tag)
+        can_cfg = with_interface(base_cfg, LOCAL_INTERFACE, channel=channel, prefix=tag)
     else:
         can_cfg = with_interface(base_cfg, opts.bus, opts.channel or "vcan0")
     period = can_cfg.control_period_s
@@ -450,22 +453,48 @@ def run_demo(opts: DemoOptions) -> DemoResult:
 
 
 class _Tap:
-    """Context manager: one extra bus per physical wire, its frames fed to ``listener`` (the CAN trace)."""
+    """Context manager: one extra bus per physical wire, its frames fed to ``listener`` (the CAN trace).
+
+    On SocketCAN each wire is read by one thread in batches (``hil_gateway.can.batch_io``: a wake-up and
+    two system calls per burst of frames, not per frame, which matters in User-Mode Linux); elsewhere by
+    a python-can Notifier."""
 
     def __init__(self, can_cfg: Any, listener: Any) -> None:
-        import can
-
-        self._buses = []
-        self._notifiers = []
+        self._buses: list[can.BusABC] = []
+        self._notifiers: list[can.Notifier] = []
+        self._threads: list[threading.Thread] = []
+        self._stop = threading.Event()
         for (interface, channel), _names in can_cfg.physical_buses().items():
             bus = can.Bus(interface=interface, channel=channel)
             self._buses.append(bus)
-            self._notifiers.append(can.Notifier(bus, [listener], timeout=0.05))
+            batch = batch_io_for(bus)
+            if batch is None:
+                self._notifiers.append(can.Notifier(bus, [listener], timeout=0.05))
+                continue
+            t = threading.Thread(
+                target=self._read, args=(batch, listener), daemon=True, name=f"tap-{channel}"
+            )
+            t.start()
+            self._threads.append(t)
+
+    def _read(self, batch: SocketcanBatch, listener: Any) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = batch.recv(0.05)
+            except can.CanError:
+                time.sleep(0.01)
+                continue
+            while msg is not None:
+                listener.on_message_received(msg)
+                msg = batch.recv(0.0) if batch.pending else None
 
     def __enter__(self) -> _Tap:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=1.0)
         for n in self._notifiers:
             n.stop()
         for b in self._buses:

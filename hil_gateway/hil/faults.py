@@ -43,6 +43,7 @@ import zenoh
 
 from hil_gateway.can.buses import with_interface
 from hil_gateway.can.config import load_can_config
+from hil_gateway.can.local_bus import LOCAL_INTERFACE
 from hil_gateway.hil.demo import free_tcp_port, start_plant_process
 from hil_gateway.hil.perception_standin import (
     PerceptionStandIn,
@@ -302,7 +303,7 @@ def _wait_perception(gw: Gateway, timeout_s: float = 5.0) -> None:
 
 
 class _EmbeddedPlant:
-    """The plant side in this process (lockstep over python-can ``virtual``): faults applied at once,
+    """The plant side in this process (lockstep over the in-process ``local`` bus): faults applied at once,
     errors on the plant's true pose."""
 
     true_pose = True
@@ -311,7 +312,7 @@ class _EmbeddedPlant:
         self, stack: ExitStack, opts: CampaignOptions, plant: Any, scenario: Any, endpoint: str
     ) -> None:
         tag = f"faults-{os.getpid()}-{time.monotonic_ns()}"
-        self.can_cfg = with_interface(load_can_config(), "virtual", prefix=tag)
+        self.can_cfg = with_interface(load_can_config(), LOCAL_INTERFACE, prefix=tag)
         direct = DirectBuses(self.can_cfg)
         stack.callback(direct.shutdown)
         psess = zenoh.open(load_config(listen=[], connect=[endpoint]))

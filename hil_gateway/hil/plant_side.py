@@ -102,7 +102,7 @@ class DirectBuses(CanBuses):
 
     def send(self, bus_name: str, msgs: can.Message | Iterable[can.Message]) -> int:
         wire = self.wire_name(bus_name)
-        n = 0
+        kept = []
         for m in [msgs] if isinstance(msgs, can.Message) else list(msgs):
             if (
                 self.link_down
@@ -112,9 +112,10 @@ class DirectBuses(CanBuses):
                 self.dropped += 1
                 continue
             m.timestamp = time.time()
-            if super().send(bus_name, m):
-                self._record(m, wire)
-                n += 1
+            kept.append(m)
+        n = super().send(bus_name, kept) if kept else 0
+        for m in kept[:n]:  # the frames that went out (a failed send stops the batch: the rest did not)
+            self._record(m, wire)
         return n
 
     def recv(self, timeout_s: float | None = 0.0) -> tuple[str, can.Message] | None:

@@ -20,7 +20,7 @@ from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import CanConfig
 from hil_gateway.estimation.gnss_clock import GnssClock
 from hil_gateway.model.params import RobotParams
-from hil_gateway.model.stewart import LegPose, leg_fk, leg_geometries
+from hil_gateway.model.stewart import LegFkSolver, LegPose, leg_geometries
 from hil_gateway.service.feedback import ins_sample
 
 # statusword of an enabled cylinder (CiA 402 OPERATION ENABLED + voltage enabled + remote); the sim does
@@ -42,6 +42,7 @@ class CanFeedback:
         self.cfg = can_cfg
         self.codec = Codec(can_cfg)
         self.geoms = leg_geometries(params)
+        self._fk = [LegFkSolver(g) for g in self.geoms]
         self.leg_poses: list[LegPose | None] = [None] * 4
         self.errors: Counter = Counter()
         self._cyl_raw: np.ndarray | None = None
@@ -102,10 +103,10 @@ class CanFeedback:
                     continue
                 leg, cyl = dec.index
                 self.cyl_pos_m[leg - 1, cyl - 1] = float(dec.signals["position_m"])
-        for i, geom in enumerate(self.geoms):
+        for i, fk in enumerate(self._fk):
             if np.all(np.isfinite(self.cyl_pos_m[i])):
                 try:
-                    self.leg_poses[i] = leg_fk(self.cyl_pos_m[i], geom, guess=self.leg_poses[i])
+                    self.leg_poses[i] = fk.solve(self.cyl_pos_m[i], guess=self.leg_poses[i])
                 except Exception:  # noqa: BLE001 - as the gateway: FK not converging must not stop the loop
                     self.errors["leg_fk"] += 1
         if all(p is not None for p in self.leg_poses):

@@ -128,14 +128,16 @@ class CommandSender:
     def send(
         self, torque_nm: np.ndarray, status_mode: str, status_fields: tuple[int, str, float, bool]
     ) -> None:
-        """Drive RPDOs, cylinder RPDOs (once targets are known), then the GATEWAY_STATUS frame."""
+        """Drive RPDOs, cylinder RPDOs (once targets are known), then the GATEWAY_STATUS frame; the frames
+        of each bus go out in one ``send`` (one system call on SocketCAN, hil_gateway.can.batch_io)."""
         codec, cc, master = self.codec, self.can_cfg, self.master
+        out: dict[str, list[can.Message]] = {}
         for w in range(1, 5):
             dev = f"drive{w}"
             cw = master.controlword(dev)
             enabled = master.nodes[dev].state.value == "operation_enabled"
             torque = float(torque_nm[w - 1]) if enabled else 0.0
-            self._send(cc.drives.bus, codec.encode_drive_command, codec.drive_node(w), cw, torque)
+            self._add(out, cc.drives.bus, codec.encode_drive_command, codec.drive_node(w), cw, torque)
         targets = self.cyl_target_m
         for leg in range(1, 5):
             for c in range(1, 7):
@@ -143,11 +145,15 @@ class CommandSender:
                 if targets is not None:  # positions unknown yet: only advance the state machines
                     pos = float(targets[leg - 1, c - 1])
                     node = codec.cylinder_node(leg, c)
-                    self._send(cc.cylinders.bus, codec.encode_cylinder_command, node, cw, pos)
-        self._send(cc.gateway.bus, codec.encode_gateway_status, status_mode, *status_fields)
+                    self._add(out, cc.cylinders.bus, codec.encode_cylinder_command, node, cw, pos)
+        self._add(out, cc.gateway.bus, codec.encode_gateway_status, status_mode, *status_fields)
+        for bus, frames in out.items():
+            self.buses.send(bus, frames)
 
-    def _send(self, bus: str, encode: Callable[..., can.Message], *args: Any) -> None:
+    def _add(
+        self, out: dict[str, list[can.Message]], bus: str, encode: Callable[..., can.Message], *args: Any
+    ) -> None:
         try:
-            self.buses.send(bus, encode(*args))
+            out.setdefault(bus, []).append(encode(*args))
         except ValueError:  # encoder refused (out of range): counted, nothing sent
             self.errors["encode"] += 1

@@ -21,7 +21,7 @@ from hil_gateway.can.buses import BusSet
 from hil_gateway.estimation.estimator import InsSample, StateEstimator
 from hil_gateway.estimation.gnss_clock import GnssClock
 from hil_gateway.estimation.kalman import KalmanConfig, KalmanEstimator
-from hil_gateway.model.stewart import LegGeometry, LegPose, leg_fk
+from hil_gateway.model.stewart import LegFkSolver, LegGeometry, LegPose
 from hil_gateway.service.can_monitor import CanMonitor
 from hil_gateway.service.cia402_master import Cia402Master
 from hil_gateway.service.record import CycleState
@@ -121,6 +121,7 @@ class Feedback:
         self.master = master
         self.estimator = estimator
         self.geoms = geoms
+        self._fk = [LegFkSolver(g) for g in geoms]
         self.streams = stream_names()
         t = timeouts
         self.stream_timeout_s = {
@@ -266,13 +267,13 @@ class Feedback:
 
     def update_leg_poses(self) -> None:
         """Forward kinematics of each leg whose six cylinder positions are known -> the estimator."""
-        for i, geom in enumerate(self.geoms):
+        for i, fk in enumerate(self._fk):
             pos = self.cyl_pos_m[i]
             if self.leg_poses[i] is not None and np.array_equal(pos, self._fk_input_m[i]):
                 continue  # the same six positions as last time: the same pose
             if np.all(np.isfinite(pos)):
                 try:
-                    self.leg_poses[i] = leg_fk(pos, geom, guess=self.leg_poses[i])
+                    self.leg_poses[i] = fk.solve(pos, guess=self.leg_poses[i])
                     self._fk_input_m[i] = pos.copy()
                 except Exception:  # noqa: BLE001 - FK not converging must not stop the loop
                     self.errors["leg_fk"] += 1

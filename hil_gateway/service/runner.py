@@ -239,7 +239,7 @@ def open_service(
     """Open buses and zenoh (closed by ``stack``) and build the gateway."""
     params = load_robot_params()
     codec = Codec(can_cfg)
-    buses = CanBuses(can_cfg)
+    buses = CanBuses(can_cfg, threads=pump is None)  # lockstep: the pumped plant's frames are read in order
     stack.callback(buses.shutdown)
     z = None
     if use_zenoh:

@@ -21,6 +21,7 @@ from typing import ClassVar
 
 import can
 
+from hil_gateway.can.buses import IN_PROCESS_INTERFACES
 from hil_gateway.can.config import CanConfig
 from hil_gateway.traces.busmap import (
     FORMAT_CHANNELS,
@@ -275,15 +276,15 @@ class TraceRecorder(can.Listener):
 def gateway_trace_recorder(path: str | pathlib.Path, can_cfg: CanConfig, max_bytes: int | None = None):
     """A :class:`TraceRecorder` for a gateway run on ``can_cfg``: the bus map of its wires (bus names, DBC
     files) kept with the trace, and the direction flag from the gateway's point of view (T: its frames).
-    Channel names in ``.log``: the device channel (``vcan0``); on in-process ``virtual`` buses the bus
-    name (``drive``)."""
+    Channel names in ``.log``: the device channel (``vcan0``); on in-process (``virtual``, ``local``) buses
+    the bus name (``drive``)."""
     wires = wires_of_config(can_cfg)
     return TraceRecorder(
         path,
         max_bytes=max_bytes,
         bus_map=BusMap(wires=tuple(wires)),
         sent_ids=gateway_sent_ids(can_cfg),
-        name_by="bus" if all(w.interface == "virtual" for w in wires) else "device",
+        name_by="bus" if all(w.interface in IN_PROCESS_INTERFACES for w in wires) else "device",
     )
 
 

@@ -6,9 +6,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from hil_gateway.control.compiled import BufferedFunction, compile_function
 from hil_gateway.control.legs import LegTargets
 from hil_gateway.control.types import ControlCommand
+from hil_gateway.model.compiled import BufferedFunction, compile_function
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.model.stewart import leg_fk
 

@@ -10,6 +10,7 @@ import pytest
 
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.model.stewart import (
+    LegFkSolver,
     LegKinematicsError,
     LegPose,
     is_reachable,
@@ -65,6 +66,28 @@ def test_fk_tracks_from_a_guess():
     pose = LegPose(lateral_m=0.2, height_m=0.8, yaw_rad=0.5)
     back = leg_fk(leg_ik(pose, g), g, guess=LegPose(lateral_m=0.19, height_m=0.79, yaw_rad=0.49))
     assert _pose_error(back, pose) <= 1e-9
+
+
+@pytest.mark.parametrize("leg", range(4))
+def test_compiled_fk_agrees_with_the_reference(leg):
+    """LegFkSolver (the Newton step as a CasADi function) gives leg_fk's poses and leg_fk's errors."""
+    g = LEGS[leg]
+    fk = LegFkSolver(g)
+    rng = np.random.default_rng(10 + leg)
+    guess = None
+    for _ in range(30):
+        pose = LegPose(*rng.uniform([-0.05, 0, -0.6, -0.05, -0.1, -0.1], [0.25, 0.85, 0.6, 0.05, 0.1, 0.1]))
+        e = leg_ik(pose, g)
+        fast, ref = fk.solve(e, guess=guess), leg_fk(e, g, guess=guess)
+        assert _pose_error(fast, ref) <= 1e-12
+        assert _pose_error(fast, pose) <= 1e-9
+        guess = fast
+    with pytest.raises(LegKinematicsError, match="6 finite"):
+        fk.solve(np.array([0.0, 0.0, math.nan, 0.0, 0.0, 0.0]))
+    with pytest.raises(LegKinematicsError, match="non-positive"):
+        fk.solve(np.full(6, -5.0))
+    with pytest.raises(LegKinematicsError, match="no convergence"):
+        fk.solve(np.full(6, 0.9), max_iter=3)  # far outside the workspace: Newton cannot get there
 
 
 def test_lateral_is_outwards_for_both_sides():

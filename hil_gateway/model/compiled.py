@@ -110,6 +110,20 @@ class BufferedFunction:
         for i, a in enumerate(self._out):
             self._buf.set_res(i, memoryview(a.reshape(-1, order="F")))
 
+    @property
+    def inputs(self) -> list[np.ndarray]:
+        """The input buffers (Fortran-ordered, the functions' shapes): write into them, then ``evaluate``."""
+        return self._in
+
+    @property
+    def outputs(self) -> list[np.ndarray]:
+        """The output buffers ``evaluate`` writes."""
+        return self._out
+
+    def evaluate(self) -> None:
+        """Evaluate on the input buffers as they are."""
+        self._eval()
+
     def call(self, *inputs: np.ndarray) -> list[np.ndarray]:
         for buf, x in zip(self._in, inputs, strict=True):
             np.copyto(buf, np.reshape(x, buf.shape))
