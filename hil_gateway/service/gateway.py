@@ -12,20 +12,16 @@ One ``cycle`` per control period, each step a separate method:
                       (service.mission).
 7. ``send_commands``  torque RPDOs (controlword from the master), cylinder RPDOs (leg_ik of the planned
                       track, body raise and steering), the CAN status frame (service.commands).
-8. ``publish_status`` JSON on bitnaza/gateway/status every status period (service.status); with
-                      ``[zenoh] ros2`` also a DiagnosticArray for ROS 2 (service.ros2).
+8. ``publish_status`` JSON on bitnaza/gateway/status every status period (service.status).
 
-After the steps, with ``[zenoh] ros2``, the cycle's odometry and accepted obstacles go out as ROS 2
-messages (service.ros2).
-
-Then the cycle's ``CycleRecord`` (service.record) goes to every hook. Nothing here blocks on
-zenoh; zenoh's threads only fill inboxes (perception.obstacles.Inbox).
+Then the cycle's ``CycleRecord`` (service.record) goes to every hook (the ROS 2 view, service.ros2, is
+one: ``runner.open_service`` adds it). Nothing here blocks on zenoh; zenoh's threads only fill inboxes
+(perception.obstacles.Inbox).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -44,7 +40,6 @@ from hil_gateway.service.feedback import Feedback, make_estimator
 from hil_gateway.service.intake import ZenohIntake, default_perception_clock, perception_needed
 from hil_gateway.service.mission import Controller, MissionClock, ShutdownRamp, stop_torque
 from hil_gateway.service.record import CycleHook, CycleRecord, CycleState
-from hil_gateway.service.ros2 import Ros2Publisher
 from hil_gateway.service.scheduler import CycleTick
 from hil_gateway.service.status import gateway_status, handling_errors, status_mode
 from hil_gateway.service.supervisor import Mode, Supervisor
@@ -95,9 +90,6 @@ class Gateway:
         self.supervisor = Supervisor(cfg.supervisor)
         self.obstacles = ObstacleTable(cfg.perception)
         self.intake = ZenohIntake(self.obstacles, zenoh_link, self.perception_clock)
-        self.ros2: Ros2Publisher | None = None  # ROS 2 messages when the link declared their publishers
-        if zenoh_link is not None and getattr(zenoh_link, "ros2_enabled", False):
-            self.ros2 = Ros2Publisher(zenoh_link, cfg.ros2, scenario.path, cfg.perception.hold_s)
         geoms = leg_geometries(params)
         ins_every_cycle = can_cfg.ins.inspvacmp_rate_hz * self.period_s >= 0.999
         self.feedback = Feedback.for_service(codec, self.master, self.estimator, geoms, cfg, ins_every_cycle)
@@ -156,9 +148,8 @@ class Gateway:
         """The safe-stop rules (service.supervisor) on this cycle's observations -> mode."""
         now = self.now_s
         needed = perception_needed(self.cfg.perception_required, self.last_command, self.supervisor.mode)
-        motion = None
-        if self.supervisor.mode is Mode.RUNNING and self.last_command is not None and self.estimator.has_ins:
-            motion = self.mission.motion(self.last_command, self.estimator, now, self.wheel_radius_m)
+        running = self.supervisor.mode is Mode.RUNNING
+        motion = self.mission.motion(running, self.last_command, self.estimator, now, self.wheel_radius_m)
         obs = self.feedback.observation(now, self.obstacles.perception_ok, needed, motion)
         if self.shutdown_requested:
             self.supervisor.shutdown(now)
@@ -181,8 +172,9 @@ class Gateway:
             self.commands.plan(cmd, fb.cyl_pos_m)
         else:  # safe stop: brake; shutdown: the ramp; otherwise zero (service.mission.stop_torque)
             usable, r_m = fb.drives_usable(now, self.master.faulted), self.wheel_radius_m
-            u, disable = stop_torque(mode, now, self.estimator, usable, self.cfg, self.ramp, r_m)
-            state.torque_nm = u
+            state.torque_nm, disable = stop_torque(
+                mode, now, self.estimator, usable, self.cfg, self.ramp, r_m
+            )
             if disable:
                 self.master.want_enabled = False
         self.commands.hold_if_unplanned(fb.cyl_pos_m)
@@ -194,28 +186,21 @@ class Gateway:
         fields = status_frame_fields(state.command, self.last_command, running)
         mode_name = status_mode(mode, self.master.all_enabled, self.supervisor.stop_reasons)
         self.commands.send(state.torque_nm, mode_name, fields)
-        state.note_outputs(self.commands.cyl_target_m, self.feedback.cyl_pos_m, self.codec.errors)
         self.pump()
-        if state.last_feedback_wall_s is not None:
-            state.feedback_to_command_s = time.perf_counter() - state.last_feedback_wall_s
+        state.note_outputs(self.commands.cyl_target_m, self.feedback.cyl_pos_m, self.codec.errors)
 
     # ---- 8. status --------------------------------------------------------------------------------
     def status(self) -> dict:
         """The status message (JSON on bitnaza/gateway/status; docs/service.md)."""
         return gateway_status(self)
 
-    def robot_s_m(self) -> float | None:
-        """The robot's arc length along the scenario path, m (None before the first INS frame)."""
-        return self.mission.arc_length_m(self.estimator.state()) if self.estimator.has_ins else None
-
-    def publish_status(self) -> None:
+    def publish_status(self, state: CycleState) -> None:
+        """The status message every status period (kept in the cycle's record)."""
         if self.zenoh is None or self.now_s - self._last_status_s < self.cfg.status_period_s - 1e-9:
             return
         self._last_status_s = self.now_s
-        status = self.status()
-        self.zenoh.publish_status(status)
-        if self.ros2 is not None:
-            self.ros2.on_status(status, self.perception_clock(self.last_tick))
+        state.status = self.status()
+        self.zenoh.publish_status(state.status)
 
     # ---- the whole cycle --------------------------------------------------------------------------
     def cycle(self, tick: CycleTick) -> Mode:
@@ -231,11 +216,10 @@ class Gateway:
         mode = self.supervise()
         self.decide(state, mode)
         self.send_commands(state, mode)
-        self.publish_status()
+        self.publish_status(state)
+        state.perception_clock_s = self.perception_clock(tick)
         rec = state.freeze(self.cycles - 1, mode, self.estimator, *self.intake.take_obstacle_news())
         self.last_record = rec
-        if self.ros2 is not None:
-            self.ros2.on_record(rec, self.estimator.covariance, self.perception_clock(tick))
         for hook in self._hooks:
             hook(rec)
         return mode

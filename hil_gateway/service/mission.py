@@ -88,10 +88,23 @@ class MissionClock:
         """The robot's arc length along the path at state ``x``, m."""
         return float(self.path.project(float(x[0]), float(x[1]))[0])
 
+    def robot_s_m(self, estimator: Any) -> float | None:
+        """The robot's arc length along the path at the latest estimate, m (None before the first INS
+        frame)."""
+        return self.arc_length_m(estimator.state()) if estimator.has_ins else None
+
     def motion(
-        self, command: ControlCommand | None, estimator: Any, now_s: float, wheel_radius_m: float
-    ) -> MotionObservation:
-        """``motion_observation`` at the estimate of ``now_s`` (arc length along this clock's path)."""
+        self,
+        running: bool,
+        command: ControlCommand | None,
+        estimator: Any,
+        now_s: float,
+        wheel_radius_m: float,
+    ) -> MotionObservation | None:
+        """``motion_observation`` at the estimate of ``now_s`` (arc length along this clock's path); None
+        unless running with a command and an INS estimate (nothing to judge the motion by)."""
+        if not (running and command is not None and estimator.has_ins):
+            return None
         x, fallbacks = estimator.state(now_s), self.consecutive_fallbacks
         return motion_observation(command, x, self.arc_length_m(x), wheel_radius_m, fallbacks, estimator)
 

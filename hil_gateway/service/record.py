@@ -10,6 +10,7 @@ while the steps run (mutable, inside the gateway); ``CycleState.freeze`` makes t
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -63,6 +64,10 @@ class CycleRecord:
             j-1; nan until known).
         cylinder_position_m: (4, 6) cylinder positions the feedback reported, m (nan until reported).
         frame_errors: the codec's bad-frame counts so far, per reason (decode_error, bad_crc, ...).
+        covariance: the estimator's covariance of ``x`` (``StateEstimator.covariance``; nan when unknown).
+        perception_clock_s: the perception clock at this cycle (lockstep: the cycle clock; realtime: Unix
+            time), s: the stamp of what the cycle publishes.
+        status: the status message this cycle published (service.status; None: none was due).
     """
 
     cycle: int
@@ -89,6 +94,9 @@ class CycleRecord:
     cylinder_target_m: np.ndarray = field(default_factory=lambda: np.full((4, 6), np.nan))
     cylinder_position_m: np.ndarray = field(default_factory=lambda: np.full((4, 6), np.nan))
     frame_errors: dict[str, int] = field(default_factory=dict)
+    covariance: np.ndarray | None = None
+    perception_clock_s: float = math.nan
+    status: dict | None = None
 
 
 CycleHook = Callable[[CycleRecord], None]
@@ -109,14 +117,19 @@ class CycleState:
     cylinder_target_m: np.ndarray | None = None
     cylinder_position_m: np.ndarray | None = None
     frame_errors: dict[str, int] = field(default_factory=dict)
+    perception_clock_s: float = math.nan
+    status: dict | None = None
 
     def note_outputs(
         self, cylinder_target_m: np.ndarray | None, cylinder_position_m: np.ndarray, frame_errors: dict
     ) -> None:
-        """What the cycle sent and read, for the record: cylinder set-points and positions (4, 6), m, and
-        the bad-frame counts per reason (copied at ``freeze``)."""
+        """What the cycle sent and read, for the record, once its commands are out: cylinder set-points
+        and positions (4, 6), m, and the bad-frame counts per reason (copied at ``freeze``); the wall time
+        since the last feedback frame used (``feedback_to_command_s``)."""
         self.cylinder_target_m, self.cylinder_position_m = cylinder_target_m, cylinder_position_m
         self.frame_errors = frame_errors
+        if self.last_feedback_wall_s is not None:
+            self.feedback_to_command_s = time.perf_counter() - self.last_feedback_wall_s
 
     def freeze(
         self,
@@ -155,6 +168,9 @@ class CycleState:
             cylinder_target_m=_copy_46(self.cylinder_target_m),
             cylinder_position_m=_copy_46(self.cylinder_position_m),
             frame_errors={str(k): int(v) for k, v in self.frame_errors.items()},
+            covariance=estimator.covariance,
+            perception_clock_s=self.perception_clock_s,
+            status=self.status,
         )
 
 

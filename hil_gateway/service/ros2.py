@@ -164,7 +164,8 @@ def diagnostic_status(status: dict[str, Any]) -> DiagnosticStatus:
 
 
 class Ros2Publisher:
-    """Sends the gateway's ROS 2 messages through a zenoh link with ``publish_ros2(topic, payload)``.
+    """Sends the gateway's ROS 2 messages through a zenoh link with ``publish_ros2(topic, payload)``: a
+    gateway hook (``runner.open_service`` adds it when the link declared the ROS 2 publishers).
 
     Args:
         link: GatewayZenoh (or anything with ``publish_ros2``).
@@ -176,6 +177,13 @@ class Ros2Publisher:
     def __init__(self, link: Any, cfg: Ros2Config, path: Any, hold_s: float) -> None:
         self.link, self.cfg, self.path, self.hold_s = link, cfg, path, float(hold_s)
         self.errors = 0  # messages that could not be built (counted, skipped)
+
+    def __call__(self, rec: CycleRecord) -> None:
+        """One cycle's messages, stamped with its perception clock: the diagnostics of the status it
+        published (if any), then odometry and obstacle markers. Never raises."""
+        if rec.status is not None:
+            self.on_status(rec.status, rec.perception_clock_s)
+        self.on_record(rec, rec.covariance, rec.perception_clock_s)
 
     def on_record(self, rec: CycleRecord, covariance: np.ndarray | None, stamp_s: float) -> None:
         """Odometry of the cycle's estimate; markers of the events it accepted. Never raises."""

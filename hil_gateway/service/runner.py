@@ -28,6 +28,7 @@ from hil_gateway.model.params import load_robot_params
 from hil_gateway.perception.zenoh_link import GatewayZenoh, load_config
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.gateway import Gateway
+from hil_gateway.service.ros2 import Ros2Publisher
 from hil_gateway.service.scheduler import LockstepScheduler, RealtimeScheduler
 from hil_gateway.service.supervisor import Mode
 from hil_gateway.world.scenario import Scenario
@@ -255,4 +256,7 @@ def open_service(
     perception_clock = None
     if cfg.clock == "realtime":
         perception_clock = lambda tick: time.time()  # noqa: E731 - stamps are Unix time on the robot
-    return Gateway(cfg, can_cfg, codec, buses, controller, scenario, params, z, perception_clock, pump)
+    hooks = []  # the ROS 2 view when the link declared its publishers ([zenoh] ros2)
+    if z is not None and z.ros2_enabled:
+        hooks.append(Ros2Publisher(z, cfg.ros2, scenario.path, cfg.perception.hold_s))
+    return Gateway(cfg, can_cfg, codec, buses, controller, scenario, params, z, perception_clock, pump, hooks)

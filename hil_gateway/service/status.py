@@ -112,7 +112,7 @@ def gateway_status(gw: Any) -> dict:
         t_s=gw.now_s,
         mission_t_s=gw.mission.t_s,
         stamp_clock_s=gw.intake.now_s,
-        s_m=gw.robot_s_m(),
+        s_m=gw.mission.robot_s_m(gw.estimator),
         cycle=gw.cycles,
         supervisor=gw.supervisor,
         command=gw.last_command,
