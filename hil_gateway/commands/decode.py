@@ -7,7 +7,7 @@ import pathlib
 import sys
 
 from hil_gateway.traces.progress import Progress
-from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace, trace_bus_map
+from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace
 
 HELP = "decode a CAN trace (.blf .asc .log/candump -l .trc .csv) into physical signals; list bad frames"
 DEFAULT_MAX_UNKNOWN_PERCENT = 1.0  # more frames than this that fit no bus of the mapping: exit 1
@@ -85,37 +85,19 @@ def _setup(args: argparse.Namespace):
     """(codec, channel map, description of the mapping) for the trace, from its bus map or the options."""
     from hil_gateway.can.codec import Codec
     from hil_gateway.can.config import load_can_config
-    from hil_gateway.traces.busmap import config_for_map, describe, sidecar_path
-    from hil_gateway.traces.decode import ChannelMap
+    from hil_gateway.traces.busmap import describe, sidecar_path
+    from hil_gateway.traces.decode import trace_buses
 
     check_readable(args.trace)
-    cfg = load_can_config(args.config)
-    bus_map = None if args.no_bus_map else trace_bus_map(args.trace)
-    if bus_map is None:
-        channel_map = ChannelMap(
-            {name: str(bus.channel) for name, bus in cfg.buses.items()},
-            explicit=dict(args.channel_map),
-            default_bus=args.default_bus,
-        )
-        why = "ignored (--no-bus-map)" if args.no_bus_map else "none with the trace"
-        return Codec(cfg), channel_map, f"bus map: {why}; channels matched by the configured names"
-    cfg, by_channel = config_for_map(cfg, bus_map)
-    explicit: dict[object, str] = dict(by_channel)
-    for ch, bus in args.channel_map:
-        if bus not in cfg.buses:
-            raise ValueError(f"--channel-map {ch}={bus}: no bus {bus!r} (configured: {', '.join(cfg.buses)})")
-        explicit = {k: v for k, v in explicit.items() if str(k) != ch}
-        explicit[ch] = bus
-    default = args.default_bus if args.default_bus else explicit.get(None)
-    channel_map = ChannelMap(
-        {name: str(b.channel) for name, b in cfg.buses.items()},
-        explicit=explicit,
-        default_bus=default,
-        only_explicit=default is None,
+    tb = trace_buses(
+        args.trace, load_can_config(args.config), not args.no_bus_map, args.channel_map, args.default_bus
     )
+    if tb.bus_map is None:
+        why = "ignored (--no-bus-map)" if args.no_bus_map else "none with the trace"
+        return Codec(tb.can_cfg), tb.channel_map, f"bus map: {why}; channels matched by the configured names"
     side = sidecar_path(args.trace)
     where = side.name if side.is_file() else "inside the trace"
-    return Codec(cfg), channel_map, f"bus map ({where}): {describe(bus_map)}"
+    return Codec(tb.can_cfg), tb.channel_map, f"bus map ({where}): {describe(tb.bus_map)}"
 
 
 def run(args: argparse.Namespace) -> int:

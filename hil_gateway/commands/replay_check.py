@@ -8,7 +8,7 @@ import pathlib
 import sys
 
 from hil_gateway.traces.progress import Progress
-from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace, trace_bus_map
+from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace
 
 HELP = "re-run the controller offline on a recorded trace's feedback; exit 1 if its commands differ"
 
@@ -95,8 +95,7 @@ def _events_path(args: argparse.Namespace, trace: pathlib.Path) -> pathlib.Path 
 def run(args: argparse.Namespace) -> int:
     from hil_gateway.can.config import ConfigError, load_can_config
     from hil_gateway.service.config import ServiceConfigError, load_service_config
-    from hil_gateway.traces.busmap import config_for_map
-    from hil_gateway.traces.decode import ChannelMap
+    from hil_gateway.traces.decode import trace_buses
     from hil_gateway.traces.obstacle_log import ReplayPerception, read_obstacle_events
     from hil_gateway.traces.replay_check import (
         RecordTally,
@@ -120,10 +119,8 @@ def run(args: argparse.Namespace) -> int:
         scenario_name = args.scenario or info.get("scenario")
         if not scenario_name:
             raise ValueError("which scenario was run? give --scenario (no metrics.json next to the trace)")
-        can_cfg = load_can_config(args.config)
-        bus_map = trace_bus_map(trace)
-        if bus_map is not None:  # the buses as recorded (e.g. drive and leg on one vcan0), docs/traces.md
-            can_cfg, by_channel = config_for_map(can_cfg, bus_map)
+        tb = trace_buses(trace, load_can_config(args.config))  # the buses as recorded, docs/traces.md
+        can_cfg = tb.can_cfg
         service_cfg = load_service_config(args.config)
         clock = args.clock if args.clock != "auto" else info.get("clock", service_cfg.clock)
         scenario = load_scenario(scenario_name)
@@ -138,15 +135,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"replay-check: {exc}", file=sys.stderr)
         return 2
     enabled = {"auto": None, "always": True, "never": False}[args.progress]
-    if bus_map is not None:
-        channel_map = ChannelMap(
-            {name: str(b.channel) for name, b in can_cfg.buses.items()},
-            explicit=by_channel,
-            default_bus=by_channel.get(None),
-            only_explicit=None not in by_channel,
-        )
-    else:
-        channel_map = ChannelMap({name: str(b.channel) for name, b in can_cfg.buses.items()})
     sync_bus = can_cfg.sync_buses()[0]
     progress = Progress(None, label="frames", enabled=enabled)
     from hil_gateway.can.codec import Codec
@@ -154,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if progress.enabled:
             progress.total = count_frames(trace)
-        cycles = split_cycles(read_trace(trace), Codec(can_cfg), channel_map, sync_bus, progress)
+        cycles = split_cycles(read_trace(trace), Codec(can_cfg), tb.channel_map, sync_bus, progress)
     except TraceError as exc:
         progress.close()
         print(f"replay-check: {exc}", file=sys.stderr)

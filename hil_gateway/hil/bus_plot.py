@@ -18,7 +18,8 @@ import numpy as np
 from hil_gateway.can.busload import frame_bits
 from hil_gateway.hil.report import save_figure
 from hil_gateway.service.record import CycleRecord
-from hil_gateway.traces.tracefile import read_trace, trace_bus_map
+from hil_gateway.traces.decode import trace_buses
+from hil_gateway.traces.tracefile import read_trace
 
 WINDOW_CYCLES = 5
 """Bus-load window, control cycles (100 ms at 20 ms)."""
@@ -88,13 +89,7 @@ def write_bus_plots(
 
     fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     if trace is not None and Path(trace).is_file():
-        # the trace's own channels: its bus map, else the configuration's
-        bmap = trace_bus_map(trace)
-        wires = (
-            [(str(w.channel), list(w.buses)) for w in bmap.wires]
-            if bmap is not None
-            else [(str(b.channel), [n]) for n, b in can_cfg.buses.items()]
-        )
+        wires = trace_buses(trace, can_cfg).wires()  # the trace's own channels
         names = {ch: buses for ch, buses in wires}
         rates = {ch: max(can_cfg.buses[b].bitrate for b in buses) for ch, buses in wires if buses}
         sync_bus = can_cfg.sync_buses()[0]

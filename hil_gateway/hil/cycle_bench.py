@@ -19,8 +19,7 @@ from hil_gateway.can.config import load_can_config
 from hil_gateway.hil.demo import TRACE_NAME, DemoOptions, run_demo
 from hil_gateway.service.config import load_service_config
 from hil_gateway.service.record import CycleRecord
-from hil_gateway.traces.busmap import config_for_map
-from hil_gateway.traces.decode import ChannelMap
+from hil_gateway.traces.decode import trace_buses
 from hil_gateway.traces.obstacle_log import EVENTS_NAME, ReplayPerception, read_obstacle_events
 from hil_gateway.traces.replay_check import (
     ReplayBuses,
@@ -29,7 +28,7 @@ from hil_gateway.traces.replay_check import (
     replay,
     split_cycles,
 )
-from hil_gateway.traces.tracefile import read_trace, trace_bus_map
+from hil_gateway.traces.tracefile import read_trace
 from hil_gateway.world.scenario import load_scenario
 
 
@@ -57,23 +56,9 @@ def gateway_cycle_benchmark(
         out = Path(work_dir or tmp)
         run_demo(DemoOptions(scenario=scenario, out=out, duration_s=duration_s, plots=False))
         trace = out / TRACE_NAME
-        can_cfg = load_can_config()
-        bus_map = trace_bus_map(trace)
-        by_channel = None
-        if bus_map is not None:
-            can_cfg, by_channel = config_for_map(can_cfg, bus_map)
-        channels = {name: str(b.channel) for name, b in can_cfg.buses.items()}
-        channel_map = (
-            ChannelMap(
-                channels,
-                explicit=by_channel,
-                default_bus=by_channel.get(None),
-                only_explicit=None not in by_channel,
-            )
-            if by_channel is not None
-            else ChannelMap(channels)
-        )
-        cycles = split_cycles(read_trace(trace), Codec(can_cfg), channel_map, can_cfg.sync_buses()[0])
+        tb = trace_buses(trace, load_can_config())
+        can_cfg = tb.can_cfg
+        cycles = split_cycles(read_trace(trace), Codec(can_cfg), tb.channel_map, can_cfg.sync_buses()[0])
         events = out / EVENTS_NAME
         perception = ReplayPerception(read_obstacle_events(events)) if events.is_file() else None
         sc = load_scenario(scenario)

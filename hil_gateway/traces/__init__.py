@@ -7,7 +7,8 @@ Modules (docs/traces.md):
     tracefile: reading traces (every python-can format, candump -l, can.logger output) with clear errors.
     busspec: ``--channel [RECORDED=][IFACE:]CHANNEL`` command-line bus specifications.
     play: put a trace back on a bus with its original timing (monotonic clock), like ``canplayer``.
-    decode: every frame through the codec into SI signals (CSV, PNG plots), bad frames with the reason.
+    decode: every frame through the codec into SI signals (CSV, PNG plots), bad frames with the reason;
+        ``trace_buses``: a trace's channels against the configuration (its bus map retargets the buses).
     replay_check: re-run the gateway's controller on a trace's feedback, compare with its commands.
     obstacle_log: the accepted obstacle events recorded next to a trace, and their replay.
     telemetry: a gateway hook writing the run's telemetry (MCAP + wide CSV) from the cycle records.

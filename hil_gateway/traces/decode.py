@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+import pathlib
 from collections import Counter
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -27,7 +28,10 @@ from typing import TYPE_CHECKING, TextIO
 
 import can
 
+from hil_gateway.can.config import CanConfig
+from hil_gateway.traces.busmap import BusMap, config_for_map
 from hil_gateway.traces.play import same_channel
+from hil_gateway.traces.tracefile import trace_bus_map
 
 if TYPE_CHECKING:
     from hil_gateway.can.codec import Codec, Decoded
@@ -143,6 +147,61 @@ class ChannelMap:
         except TypeError:
             pass
         return bus
+
+
+@dataclass(frozen=True)
+class TraceBuses:
+    """A trace's channels against the configuration (``trace_buses``).
+
+    Attributes:
+        can_cfg: the configuration with the buses as the trace's bus map recorded them
+            (``busmap.config_for_map``), else the given one.
+        channel_map: trace channel -> configured bus name.
+        bus_map: the trace's bus map (None: a trace without one, or it was ignored).
+    """
+
+    can_cfg: CanConfig
+    channel_map: ChannelMap
+    bus_map: BusMap | None
+
+    def wires(self) -> list[tuple[str, list[str]]]:
+        """(trace channel, the configured bus names on it) per wire: the bus map's, else one per
+        configured bus with its configured channel."""
+        if self.bus_map is not None:
+            return [(str(w.channel), list(w.buses)) for w in self.bus_map.wires]
+        return [(str(b.channel), [n]) for n, b in self.can_cfg.buses.items()]
+
+
+def trace_buses(
+    trace: str | pathlib.Path,
+    cfg: CanConfig,
+    use_bus_map: bool = True,
+    overrides: Iterable[tuple[str, str]] = (),
+    default_bus: str | None = None,
+) -> TraceBuses:
+    """How to read ``trace`` with ``cfg``: its bus map (unless ``use_bus_map`` is off) retargets the
+    buses and names its channels exactly; without one, channels match by the configured names. ``overrides``
+    (recorded channel, bus) replace the map's entry for that channel; ``default_bus``: the bus of channels
+    nothing else matches (with a bus map: the wire without a channel's, else none). TraceError if the bus
+    map cannot be read, ValueError (BusMapError) if it or an override names an unknown bus."""
+    bus_map = trace_bus_map(trace) if use_bus_map else None
+    explicit: dict[object, str] = dict(overrides)
+    default, only_explicit = default_bus, False
+    if bus_map is not None:
+        cfg, by_channel = config_for_map(cfg, bus_map)
+        explicit = dict(by_channel)
+        for ch, bus in overrides:
+            if bus not in cfg.buses:
+                raise ValueError(
+                    f"--channel-map {ch}={bus}: no bus {bus!r} (configured: {', '.join(cfg.buses)})"
+                )
+            explicit = {k: v for k, v in explicit.items() if str(k) != ch}
+            explicit[ch] = bus
+        default = default_bus if default_bus else explicit.get(None)
+        only_explicit = default is None
+    channels = {name: str(b.channel) for name, b in cfg.buses.items()}
+    channel_map = ChannelMap(channels, explicit=explicit, default_bus=default, only_explicit=only_explicit)
+    return TraceBuses(cfg, channel_map, bus_map)
 
 
 class TraceDecoder:
