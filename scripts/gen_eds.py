@@ -24,6 +24,7 @@ from hil_gateway.can.eds import (  # noqa: E402
     DRIVE_IDENTITY,
     DRIVE_PDOS,
     DeviceIdentity,
+    NodePdos,
     PdoLayout,
 )
 
@@ -157,14 +158,21 @@ def _modes(default: int, supported: int) -> list[Obj]:
     ]
 
 
+def _device(ident: DeviceIdentity, pdos: NodePdos) -> list[Obj]:
+    """What both node kinds have: the communication objects, their PDOs, the CiA 402 modes, 0x6064."""
+    return [
+        *_common(ident, ident.product_name),
+        *_pdo_objects(pdos.rpdos, receive=True),
+        *_pdo_objects(pdos.tpdos, receive=False),
+        *_modes(ident.default_mode, ident.supported_modes),
+        Obj(0x6064, "Position actual value", Var("Position actual value", INTEGER32, "ro", "0", pdo=True)),
+    ]
+
+
 def drive_objects() -> list[Obj]:
     """The wheel drive (CiA 402 servo, cyclic synchronous torque mode)."""
     return [
-        *_common(DRIVE_IDENTITY, DRIVE_IDENTITY.product_name),
-        *_pdo_objects(DRIVE_PDOS.rpdos, receive=True),
-        *_pdo_objects(DRIVE_PDOS.tpdos, receive=False),
-        *_modes(DRIVE_IDENTITY.default_mode, DRIVE_IDENTITY.supported_modes),
-        Obj(0x6064, "Position actual value", Var("Position actual value", INTEGER32, "ro", "0", pdo=True)),
+        *_device(DRIVE_IDENTITY, DRIVE_PDOS),
         Obj(0x606C, "Velocity actual value", Var("Velocity actual value", INTEGER32, "ro", "0", pdo=True)),
         Obj(
             0x6071,
@@ -179,11 +187,7 @@ def drive_objects() -> list[Obj]:
 def cylinder_objects() -> list[Obj]:
     """The electric cylinder (CiA 402, cyclic synchronous position mode)."""
     return [
-        *_common(CYLINDER_IDENTITY, CYLINDER_IDENTITY.product_name),
-        *_pdo_objects(CYLINDER_PDOS.rpdos, receive=True),
-        *_pdo_objects(CYLINDER_PDOS.tpdos, receive=False),
-        *_modes(CYLINDER_IDENTITY.default_mode, CYLINDER_IDENTITY.supported_modes),
-        Obj(0x6064, "Position actual value", Var("Position actual value", INTEGER32, "ro", "0", pdo=True)),
+        *_device(CYLINDER_IDENTITY, CYLINDER_PDOS),
         Obj(0x607A, "Target position", Var("Target position", INTEGER32, "rw", "0", pdo=True)),
     ]
 

@@ -41,26 +41,34 @@ class DeviceIdentity:
     default_mode: int
     supported_modes: int  # 0x6502 bits
 
+    @classmethod
+    def emulated(
+        cls, product_name: str, product_code: int, default_mode: int, modes: tuple[int, ...]
+    ) -> DeviceIdentity:
+        """A node kind of the emulated robot: vendor "BITNAZA emulated", revision 1.0, supporting
+        ``modes``."""
+        return cls(
+            vendor_name="BITNAZA emulated",
+            vendor_id=0x00B17A2A,
+            product_name=product_name,
+            product_code=product_code,
+            revision=0x00010000,
+            default_mode=default_mode,
+            supported_modes=supported_modes_bits(*modes),
+        )
 
-DRIVE_IDENTITY = DeviceIdentity(
-    vendor_name="BITNAZA emulated",
-    vendor_id=0x00B17A2A,
-    product_name="BITNAZA wheel drive",
-    product_code=0x57440001,
-    revision=0x00010000,
-    default_mode=_M.CYCLIC_SYNC_TORQUE,
-    supported_modes=supported_modes_bits(
-        _M.CYCLIC_SYNC_POSITION, _M.CYCLIC_SYNC_VELOCITY, _M.CYCLIC_SYNC_TORQUE
-    ),
+
+DRIVE_IDENTITY = DeviceIdentity.emulated(
+    "BITNAZA wheel drive",
+    0x57440001,
+    _M.CYCLIC_SYNC_TORQUE,
+    modes=(_M.CYCLIC_SYNC_POSITION, _M.CYCLIC_SYNC_VELOCITY, _M.CYCLIC_SYNC_TORQUE),
 )
-CYLINDER_IDENTITY = DeviceIdentity(
-    vendor_name="BITNAZA emulated",
-    vendor_id=0x00B17A2A,
-    product_name="BITNAZA leg cylinder",
-    product_code=0x4C430001,
-    revision=0x00010000,
-    default_mode=_M.CYCLIC_SYNC_POSITION,
-    supported_modes=supported_modes_bits(_M.PROFILE_POSITION, _M.CYCLIC_SYNC_POSITION),
+CYLINDER_IDENTITY = DeviceIdentity.emulated(
+    "BITNAZA leg cylinder",
+    0x4C430001,
+    _M.CYCLIC_SYNC_POSITION,
+    modes=(_M.PROFILE_POSITION, _M.CYCLIC_SYNC_POSITION),
 )
 
 

@@ -111,3 +111,19 @@ def add_plant_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"plant profile: ideal, bitnaza or a .toml file (default {DEFAULT_PLANT_PROFILE})",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the plant's random models (default 0)")
+
+
+#: ``--progress`` choice -> ``Progress(enabled=...)`` (None: only on a terminal)
+PROGRESS_CHOICES = {"auto": None, "always": True, "never": False}
+
+
+def add_progress_argument(
+    parser: argparse.ArgumentParser, help: str = "progress bar on stderr: auto draws it only on a terminal"
+) -> None:
+    """``--progress auto|always|never``; ``progress_enabled(args)`` reads it."""
+    parser.add_argument("--progress", choices=tuple(PROGRESS_CHOICES), default="auto", help=help)
+
+
+def progress_enabled(args: argparse.Namespace) -> bool | None:
+    """``Progress(enabled=...)`` for the ``--progress`` option."""
+    return PROGRESS_CHOICES[args.progress]

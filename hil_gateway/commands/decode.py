@@ -6,6 +6,7 @@ import argparse
 import pathlib
 import sys
 
+from hil_gateway.commands.common import add_progress_argument, progress_enabled
 from hil_gateway.traces.progress import Progress
 from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace
 
@@ -73,12 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--plot-dir", default=None, help="folder for the PNGs (default: next to the output)")
     parser.add_argument("--strict", action="store_true", help="exit 1 when the trace has any bad frame")
-    parser.add_argument(
-        "--progress",
-        choices=("auto", "always", "never"),
-        default="auto",
-        help="progress bar on stderr: auto draws it only on a terminal",
-    )
+    add_progress_argument(parser)
 
 
 def _setup(args: argparse.Namespace):
@@ -113,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.output) if args.output else None
     bad_path = pathlib.Path(args.bad) if args.bad else (out.with_suffix(".bad.csv") if out else None)
     plot_dir = pathlib.Path(args.plot_dir) if args.plot_dir else (out.parent if out else pathlib.Path("."))
-    enabled = {"auto": None, "always": True, "never": False}[args.progress]
+    enabled = progress_enabled(args)
     progress = Progress(None, label="frames", enabled=enabled)
     decoder = TraceDecoder(codec, channel_map)
     to_mcap = out is not None and out.suffix.lower() == ".mcap"

@@ -9,7 +9,13 @@ import threading
 
 import can
 
-from hil_gateway.commands.common import add_channel_arguments, add_renamed_argument, channel_specs
+from hil_gateway.commands.common import (
+    add_channel_arguments,
+    add_progress_argument,
+    add_renamed_argument,
+    channel_specs,
+    progress_enabled,
+)
 from hil_gateway.traces.play import Router, parse_id_filter, play
 from hil_gateway.traces.progress import Progress
 from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace
@@ -70,12 +76,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "wildcards: 'leg2.*'), ids from --config (repeatable)",
     )
     parser.add_argument("--config", help="gateway.toml whose [can] node ids --device uses (default: shipped)")
-    parser.add_argument(
-        "--progress",
-        choices=("auto", "always", "never"),
-        default="auto",
-        help="progress bar: auto draws it only on a terminal",
-    )
+    add_progress_argument(parser, help="progress bar: auto draws it only on a terminal")
 
 
 def make_filter(ids: list[set[int]] | None, exclude: list[set[int]] | None, device_keep=None):
@@ -132,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
         except ConfigError as exc:
             print(f"play: {exc}", file=sys.stderr)
             return 2
-    enabled = {"auto": None, "always": True, "never": False}[args.progress]
+    enabled = progress_enabled(args)
     buses: list[can.BusABC] = []
     try:
         for spec in specs:

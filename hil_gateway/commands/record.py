@@ -12,7 +12,7 @@ import can
 from hil_gateway.commands.common import add_channel_arguments, add_duration_argument, channel_specs
 from hil_gateway.traces.busmap import BusMap, Wire, dbc_files_of, gateway_sent_ids, wires_of_config
 from hil_gateway.traces.busspec import BusSpec
-from hil_gateway.traces.record import TraceRecorder, record, record_socketcan
+from hil_gateway.traces.record import RecordLimits, TraceRecorder, record, record_socketcan
 from hil_gateway.traces.socketcan_rx import SocketcanReader
 
 HELP = "record every frame of one or two CAN buses into a trace (.blf .asc .log .trc .csv ...)"
@@ -148,12 +148,11 @@ def run(args: argparse.Namespace) -> int:
         names = " + ".join(str(s) for s in specs)
         print(f"recording {names} into {args.output} (Ctrl-C to stop)", file=sys.stderr)
         try:
+            limits = RecordLimits(duration_s=args.duration_s, max_frames=args.count)
             if reader is not None:
-                n = record_socketcan(
-                    reader, recorder, stop, duration_s=args.duration_s, max_frames=args.count
-                )
+                n = record_socketcan(reader, recorder, stop, limits)
             else:
-                n = record(buses, recorder, stop, duration_s=args.duration_s, max_frames=args.count)
+                n = record(buses, recorder, stop, limits)
         finally:
             for s, handler in previous.items():
                 signal.signal(s, handler)

@@ -7,6 +7,7 @@ import json
 import pathlib
 import sys
 
+from hil_gateway.commands.common import add_progress_argument, progress_enabled
 from hil_gateway.traces.progress import Progress
 from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace
 
@@ -57,12 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--max-cycles", type=int, default=None, help="replay only the first N cycles")
     parser.add_argument("--json", dest="json_out", help="also write the per-signal result as JSON here")
-    parser.add_argument(
-        "--progress",
-        choices=("auto", "always", "never"),
-        default="auto",
-        help="progress bar on stderr: auto draws it only on a terminal",
-    )
+    add_progress_argument(parser)
 
 
 def _run_info(trace: pathlib.Path) -> dict:
@@ -134,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     except (TraceError, ConfigError, ServiceConfigError, ScenarioError, ValueError, OSError) as exc:
         print(f"replay-check: {exc}", file=sys.stderr)
         return 2
-    enabled = {"auto": None, "always": True, "never": False}[args.progress]
+    enabled = progress_enabled(args)
     sync_bus = can_cfg.sync_buses()[0]
     progress = Progress(None, label="frames", enabled=enabled)
     from hil_gateway.can.codec import Codec

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hil_gateway.can.busload import frame_bits
-from hil_gateway.hil.report import save_figure
+from hil_gateway.hil.report import save_titled
 from hil_gateway.service.record import CycleRecord
 from hil_gateway.traces.decode import trace_buses
 from hil_gateway.traces.tracefile import read_trace
@@ -117,9 +117,7 @@ def write_bus_plots(
     ax[1].set_xlabel("mission time [s]")
     for x in ax:
         x.grid(True, alpha=0.3)
-    fig.suptitle(f"CAN: {title}")
-    fig.tight_layout()
-    paths.append(save_figure(fig, out_dir / "bus.png", plt))
+    paths.append(save_titled(fig, f"CAN: {title}", out_dir / "bus.png", plt))
 
     if log.cyl_target_m:
         tgt = np.stack(log.cyl_target_m)
@@ -136,7 +134,5 @@ def write_bus_plots(
             fontsize=7, ncol=6, title="solid: reported position, dashed: set-point", title_fontsize=7
         )
         ax[3].set_xlabel("mission time [s]")
-        fig.suptitle(f"Cylinder elongations: {title}")
-        fig.tight_layout()
-        paths.append(save_figure(fig, out_dir / "legs.png", plt))
+        paths.append(save_titled(fig, f"Cylinder elongations: {title}", out_dir / "legs.png", plt))
     return paths

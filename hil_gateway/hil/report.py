@@ -296,9 +296,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
         _shade_gamma(ax[i, 1], t, a["gamma"])
     ax[2, 0].set_xlabel("t [s]")
     ax[2, 1].set_xlabel("t [s]")
-    fig.suptitle(f"Tracking and errors: {title}")
-    fig.tight_layout()
-    paths.append(save_figure(fig, out_dir / "tracking.png", plt))
+    paths.append(save_titled(fig, f"Tracking and errors: {title}", out_dir / "tracking.png", plt))
 
     fig, ax = plt.subplots(figsize=(10, 5))
     ax.plot(a["x_ref"][:, 0], a["x_ref"][:, 1], "k--", label="reference")
@@ -387,9 +385,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
     for x in ax:
         x.grid(True, alpha=0.3)
         _shade_gamma(x, t, a["gamma"])
-    fig.suptitle(f"Wheels: {title}")
-    fig.tight_layout()
-    paths.append(save_figure(fig, out_dir / "wheels.png", plt))
+    paths.append(save_titled(fig, f"Wheels: {title}", out_dir / "wheels.png", plt))
 
     if np.any(a["x_meas"][:, :3] != a["x"][:, :3]):  # an estimator between plant and controller
         fig, ax = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
@@ -407,9 +403,8 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
             ax[i].legend(fontsize=8, loc="upper right")
             ax[i].grid(True, alpha=0.3)
         ax[2].set_xlabel("t [s]")
-        fig.suptitle(f"State estimate against the plant's true state: {title}")
-        fig.tight_layout()
-        paths.append(save_figure(fig, out_dir / "estimate.png", plt))
+        what = f"State estimate against the plant's true state: {title}"
+        paths.append(save_titled(fig, what, out_dir / "estimate.png", plt))
 
     fig, ax = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
     ax[0].step(t, a["gamma"], where="post")
@@ -430,9 +425,7 @@ def write_plots(log: RunLog, out_dir: Path, title: str = "", scenario=None) -> l
     ax[2].set_xlabel("t [s]")
     for x in ax:
         x.grid(True, alpha=0.3)
-    fig.suptitle(f"Event trigger and behaviours: {title}")
-    fig.tight_layout()
-    paths.append(save_figure(fig, out_dir / "gamma.png", plt))
+    paths.append(save_titled(fig, f"Event trigger and behaviours: {title}", out_dir / "gamma.png", plt))
     return paths
 
 
@@ -450,3 +443,10 @@ def save_figure(fig, path: Path, plt) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def save_titled(fig, title: str, path: Path, plt) -> Path:
+    """``save_figure`` with ``title`` over the whole figure, laid out tightly."""
+    fig.suptitle(title)
+    fig.tight_layout()
+    return save_figure(fig, path, plt)

@@ -209,9 +209,12 @@ class _Kind:
     bus: str
     heartbeat_ms: int
 
-
-def _eds_path(given: str, default: str) -> Path:
-    return Path(given) if given else eds_dir() / default
+    @classmethod
+    def of(cls, label: str, eds: str, default_eds: str, pdos: NodePdos, mode: int, nodes: Any) -> _Kind:
+        """``eds``: the configured EDS file ('' for the shipped ``default_eds``); ``nodes``: the [can]
+        settings of the node kind (bus, heartbeat period)."""
+        eds_path = Path(eds) if eds else eds_dir() / default_eds
+        return cls(label, eds_path, pdos, mode, nodes.bus, round(nodes.heartbeat_period_s * 1e3))
 
 
 def commission(
@@ -227,21 +230,14 @@ def commission(
     """
     client = SdoClient(buses, config.sdo_timeout_s, pump, on_frame)
     kinds = (
-        _Kind(
-            "drive",
-            _eds_path(config.drive_eds, DRIVE_EDS),
-            DRIVE_PDOS,
-            config.drive_mode,
-            can_cfg.drives.bus,
-            round(can_cfg.drives.heartbeat_period_s * 1e3),
-        ),
-        _Kind(
+        _Kind.of("drive", config.drive_eds, DRIVE_EDS, DRIVE_PDOS, config.drive_mode, can_cfg.drives),
+        _Kind.of(
             "cylinder",
-            _eds_path(config.cylinder_eds, CYLINDER_EDS),
+            config.cylinder_eds,
+            CYLINDER_EDS,
             CYLINDER_PDOS,
             config.cylinder_mode,
-            can_cfg.cylinders.bus,
-            round(can_cfg.cylinders.heartbeat_period_s * 1e3),
+            can_cfg.cylinders,
         ),
     )
     nodes: list[tuple[_Kind, int, str]] = [

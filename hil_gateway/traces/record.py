@@ -287,41 +287,47 @@ def gateway_trace_recorder(path: str | pathlib.Path, can_cfg: CanConfig, max_byt
     )
 
 
-def _waits(
-    stop: threading.Event,
-    recorder: TraceRecorder,
-    duration_s: float | None,
-    max_frames: int | None,
-    poll_s: float,
-) -> Iterator[float]:
-    """A recording loop's waits, s (``poll_s``, shortened to the end of ``duration_s``, wall clock), until
-    ``stop`` is set, ``duration_s`` has passed or ``max_frames`` frames were written."""
-    t_end = None if duration_s is None else time.monotonic() + duration_s
-    while not stop.is_set():
-        now = time.monotonic()
-        if t_end is not None and now >= t_end:
-            return
-        if max_frames is not None and recorder.frames_written >= max_frames:
-            return
-        yield poll_s if t_end is None else max(0.0, min(poll_s, t_end - now))
+@dataclasses.dataclass(frozen=True)
+class RecordLimits:
+    """When a recording loop ends (besides its ``stop`` event).
+
+    Attributes:
+        duration_s: wall-clock time to record, s (None: until stopped).
+        max_frames: frames to write (None: no limit).
+        poll_s: how often the loop looks at the limits and the stop event, s.
+    """
+
+    duration_s: float | None = None
+    max_frames: int | None = None
+    poll_s: float = 0.05
+
+    def waits(self, stop: threading.Event, recorder: TraceRecorder) -> Iterator[float]:
+        """A recording loop's waits, s (``poll_s``, shortened to the end of ``duration_s``), until ``stop``
+        is set, ``duration_s`` has passed or ``max_frames`` frames were written."""
+        t_end = None if self.duration_s is None else time.monotonic() + self.duration_s
+        while not stop.is_set():
+            now = time.monotonic()
+            if t_end is not None and now >= t_end:
+                return
+            if self.max_frames is not None and recorder.frames_written >= self.max_frames:
+                return
+            yield self.poll_s if t_end is None else max(0.0, min(self.poll_s, t_end - now))
 
 
 def record(
     buses: Sequence[can.BusABC],
     recorder: TraceRecorder,
     stop: threading.Event,
-    duration_s: float | None = None,
-    max_frames: int | None = None,
-    poll_s: float = 0.05,
+    limits: RecordLimits = RecordLimits(),
 ) -> int:
-    """Record every frame of ``buses`` into ``recorder`` until ``stop`` is set, ``duration_s`` (wall
-    clock, s) has passed or ``max_frames`` frames were written. Returns the number of frames written.
+    """Record every frame of ``buses`` into ``recorder`` until ``stop`` is set or ``limits`` end it.
+    Returns the number of frames written.
 
     Frames from all buses go into one file; each keeps its ``channel`` (e.g. ``can0``/``can1``).
     """
-    notifier = can.Notifier(list(buses), [recorder], timeout=poll_s)
+    notifier = can.Notifier(list(buses), [recorder], timeout=limits.poll_s)
     try:
-        for wait_s in _waits(stop, recorder, duration_s, max_frames, poll_s):
+        for wait_s in limits.waits(stop, recorder):
             stop.wait(wait_s)
     finally:
         notifier.stop()
@@ -330,18 +336,13 @@ def record(
 
 
 def record_socketcan(
-    reader,
-    recorder: TraceRecorder,
-    stop: threading.Event,
-    duration_s: float | None = None,
-    max_frames: int | None = None,
-    poll_s: float = 0.05,
+    reader, recorder: TraceRecorder, stop: threading.Event, limits: RecordLimits = RecordLimits()
 ) -> int:
     """As :func:`record`, from a :class:`hil_gateway.traces.socketcan_rx.SocketcanReader` in this thread
     (no Notifier threads); the kernel's drop count goes into ``recorder.kernel_dropped`` (and so into the
     trace's bus map). Frames read together from two interfaces are written in time stamp order."""
     try:
-        for wait_s in _waits(stop, recorder, duration_s, max_frames, poll_s):
+        for wait_s in limits.waits(stop, recorder):
             msgs = reader.read(wait_s)
             if len(reader.channels) > 1:
                 msgs.sort(key=lambda m: m.timestamp)
