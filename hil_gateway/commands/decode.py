@@ -6,8 +6,9 @@ import argparse
 import pathlib
 import sys
 
+from hil_gateway.commands.common import add_progress_argument, progress_enabled
 from hil_gateway.traces.progress import Progress
-from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace, trace_bus_map
+from hil_gateway.traces.tracefile import TraceError, check_readable, count_frames, read_trace
 
 HELP = "decode a CAN trace (.blf .asc .log/candump -l .trc .csv) into physical signals; list bad frames"
 DEFAULT_MAX_UNKNOWN_PERCENT = 1.0  # more frames than this that fit no bus of the mapping: exit 1
@@ -73,49 +74,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--plot-dir", default=None, help="folder for the PNGs (default: next to the output)")
     parser.add_argument("--strict", action="store_true", help="exit 1 when the trace has any bad frame")
-    parser.add_argument(
-        "--progress",
-        choices=("auto", "always", "never"),
-        default="auto",
-        help="progress bar on stderr: auto draws it only on a terminal",
-    )
+    add_progress_argument(parser)
 
 
 def _setup(args: argparse.Namespace):
     """(codec, channel map, description of the mapping) for the trace, from its bus map or the options."""
     from hil_gateway.can.codec import Codec
     from hil_gateway.can.config import load_can_config
-    from hil_gateway.traces.busmap import config_for_map, describe, sidecar_path
-    from hil_gateway.traces.decode import ChannelMap
+    from hil_gateway.traces.busmap import describe, sidecar_path
+    from hil_gateway.traces.decode import trace_buses
 
     check_readable(args.trace)
-    cfg = load_can_config(args.config)
-    bus_map = None if args.no_bus_map else trace_bus_map(args.trace)
-    if bus_map is None:
-        channel_map = ChannelMap(
-            {name: str(bus.channel) for name, bus in cfg.buses.items()},
-            explicit=dict(args.channel_map),
-            default_bus=args.default_bus,
-        )
-        why = "ignored (--no-bus-map)" if args.no_bus_map else "none with the trace"
-        return Codec(cfg), channel_map, f"bus map: {why}; channels matched by the configured names"
-    cfg, by_channel = config_for_map(cfg, bus_map)
-    explicit: dict[object, str] = dict(by_channel)
-    for ch, bus in args.channel_map:
-        if bus not in cfg.buses:
-            raise ValueError(f"--channel-map {ch}={bus}: no bus {bus!r} (configured: {', '.join(cfg.buses)})")
-        explicit = {k: v for k, v in explicit.items() if str(k) != ch}
-        explicit[ch] = bus
-    default = args.default_bus if args.default_bus else explicit.get(None)
-    channel_map = ChannelMap(
-        {name: str(b.channel) for name, b in cfg.buses.items()},
-        explicit=explicit,
-        default_bus=default,
-        only_explicit=default is None,
+    tb = trace_buses(
+        args.trace, load_can_config(args.config), not args.no_bus_map, args.channel_map, args.default_bus
     )
+    if tb.bus_map is None:
+        why = "ignored (--no-bus-map)" if args.no_bus_map else "none with the trace"
+        return Codec(tb.can_cfg), tb.channel_map, f"bus map: {why}; channels matched by the configured names"
     side = sidecar_path(args.trace)
     where = side.name if side.is_file() else "inside the trace"
-    return Codec(cfg), channel_map, f"bus map ({where}): {describe(bus_map)}"
+    return Codec(tb.can_cfg), tb.channel_map, f"bus map ({where}): {describe(tb.bus_map)}"
 
 
 def run(args: argparse.Namespace) -> int:
@@ -131,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     out = pathlib.Path(args.output) if args.output else None
     bad_path = pathlib.Path(args.bad) if args.bad else (out.with_suffix(".bad.csv") if out else None)
     plot_dir = pathlib.Path(args.plot_dir) if args.plot_dir else (out.parent if out else pathlib.Path("."))
-    enabled = {"auto": None, "always": True, "never": False}[args.progress]
+    enabled = progress_enabled(args)
     progress = Progress(None, label="frames", enabled=enabled)
     decoder = TraceDecoder(codec, channel_map)
     to_mcap = out is not None and out.suffix.lower() == ".mcap"
