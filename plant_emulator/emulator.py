@@ -418,14 +418,21 @@ class Emulator:
     def run(self, duration_s: float | None = None, should_stop: Callable[[], bool] | None = None) -> None:
         """Serve the bus until ``duration_s`` of plant time passed or ``should_stop()`` is True."""
         self.start()
-        wait = 0.001 if self.clock.mode == "realtime" else 0.05
         while not (should_stop and should_stop()):
             if duration_s is not None and self.t_s >= duration_s - 1e-9:
                 break
-            self.poll(wait)
+            self.poll(self._idle_wait_s())
             if self.t_s >= self._next_status_s:
                 self._next_status_s += self.config.status_period_s
                 log.info("%s", self.status_line())
+
+    def _idle_wait_s(self) -> float:
+        """How long ``run`` may wait for a frame: lockstep 50 ms; realtime until the plant's next 5 ms chunk
+        is due (at most 5 ms), so an idle plant wakes up four times a period, not every millisecond."""
+        if self.clock.mode != "realtime":
+            return 0.05
+        due = (math.floor(self.t_s / CHUNK_S + 1e-9) + 1) * CHUNK_S - self.clock.target_time_s()
+        return min(max(due, 0.0), CHUNK_S)
 
     def status_line(self) -> str:
         """One line: plant time, pose, speed, node states, collisions, slip, error counts."""

@@ -103,6 +103,7 @@ class DirectBuses(CanBuses):
     def send(self, bus_name: str, msgs: can.Message | Iterable[can.Message]) -> int:
         wire = self.wire_name(bus_name)
         kept = []
+        stamp = time.time()  # one clock read per batch (a system call in User-Mode Linux)
         for m in [msgs] if isinstance(msgs, can.Message) else list(msgs):
             if (
                 self.link_down
@@ -111,10 +112,10 @@ class DirectBuses(CanBuses):
             ):
                 self.dropped += 1
                 continue
-            m.timestamp = time.time()
+            m.timestamp = stamp
             kept.append(m)
         n = super().send(bus_name, kept) if kept else 0
-        for m in kept[:n]:  # the frames that went out (a failed send stops the batch: the rest did not)
+        for m in kept[:n]:  # recorded: the first n (a failed send, rare: a bus shut down or a full queue)
             self._record(m, wire)
         return n
 

@@ -198,24 +198,30 @@ class Feedback:
         Lockstep start-up (nothing expected yet): read until the bus has been quiet for QUIET_S.
         """
         self.rx_this_cycle = set()
-        end = time.perf_counter() + wait_s
+        arrival = time.perf_counter()  # when the burst being read arrived (frames already waiting: now)
+        end = arrival + wait_s
         while True:
-            remaining = end - time.perf_counter()
-            need = self.expected - self.rx_this_cycle
-            if need and remaining > 0:
-                timeout = remaining
-            elif lockstep and not self.expected and remaining > 0:
-                timeout = min(remaining, QUIET_S)
-            else:
-                timeout = 0.0
-            item = buses.recv(timeout_s=timeout)
+            # frames already received go first, without reading the clock (a system call in User-Mode
+            # Linux, ~17 us): the clock is read once per burst, when the wait for it ends
+            item = buses.recv(timeout_s=0.0)
             if item is None:
-                if need and time.perf_counter() < end:
-                    continue
-                break
+                remaining = end - time.perf_counter()
+                need = self.expected - self.rx_this_cycle
+                if need and remaining > 0:
+                    timeout = remaining
+                elif lockstep and not self.expected and remaining > 0:
+                    timeout = min(remaining, QUIET_S)
+                else:
+                    break
+                item = buses.recv(timeout_s=timeout)
+                if item is None:
+                    if need and time.perf_counter() < end:
+                        continue
+                    break
+                arrival = time.perf_counter()
             state.frames += 1
             if self.apply(*item, now_s):
-                state.last_feedback_wall_s = time.perf_counter()
+                state.last_feedback_wall_s = arrival
         self.expected = {s for s in self.rx_this_cycle if s != "ins" or (self.ins_every_cycle and lockstep)}
 
     # ---- frames -----------------------------------------------------------------------------------

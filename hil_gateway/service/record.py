@@ -53,8 +53,8 @@ class CycleRecord:
             0, "hold", nan, True, (3,) nan).
         track_m, body_raise_m: track width and body raise the legs report (leg_fk), m (nan until known).
         frames: frames read in this cycle.
-        feedback_to_command_s: wall time from the last feedback frame used to the commands being sent, s
-            (None: no feedback this cycle).
+        feedback_to_command_s: wall time from the arrival of the last feedback frame used (the moment the
+            wait for its burst of frames ended) to the commands being sent, s (None: no feedback this cycle).
         accepted_obstacles: obstacle events accepted since the previous record: the events this cycle's
             controller step saw first (events accepted before the first cycle are in cycle 0's record).
         obstacle_rejects: reasons of the obstacle messages rejected since the previous record.
