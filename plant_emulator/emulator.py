@@ -629,19 +629,24 @@ class Emulator:
                     log.warning("on_period hook failed: %s", exc)
 
     def _send_heartbeats(self, t: float) -> None:
-        """The heartbeat of each node whose producer heartbeat time (0x1017) is due at ``t``."""
+        """The heartbeat of each node whose producer heartbeat time (0x1017) is due at ``t``, in one send
+        per device group."""
+        due: dict[str, list[can.Message]] = {}
         for node in self._all_nodes():
             n = node.node_id
             period = self._hb_period_s[n]
             if period > 0 and t + 1e-9 >= self._next_hb[n]:
                 self._next_hb[n] += period * max(1, math.floor((t - self._next_hb[n]) / period) + 1)
-                self._send(
-                    self._bus_of(node),
-                    lambda node=node: self.codec.encode_heartbeat(node.node_id, int(node.nmt.state)),
-                    "heartbeat",
-                )
-        due = [self._next_hb[n] for n, period in self._hb_period_s.items() if period > 0]
-        self._hb_due_s = min(due, default=math.inf)
+                try:
+                    msg = self.codec.encode_heartbeat(n, int(node.nmt.state))
+                except ValueError:
+                    self.stats["encode_error:heartbeat"] += 1
+                    continue
+                due.setdefault(self._bus_of(node), []).append(msg)
+        for group, msgs in due.items():
+            self._send(group, lambda msgs=msgs: msgs, "heartbeat")
+        nxt = [self._next_hb[n] for n, period in self._hb_period_s.items() if period > 0]
+        self._hb_due_s = min(nxt, default=math.inf)
 
     def _send_ins(self, name: str, sol: InsSolution) -> None:
         self.last_ins = sol if name == "inspvacmp" else self.last_ins

@@ -104,10 +104,12 @@ def run(a: argparse.Namespace) -> int:
     side.emulator.start()
     if a.ready_file:
         a.ready_file.write_text("ready\n")
+    cpu0 = time.process_time()
     try:
         side.emulator.run(should_stop=lambda: stop["flag"])
     finally:
         rep = side.finish()
+        rep.cpu_s = time.process_time() - cpu0
         a.report.write_text(json.dumps(asdict(rep)))
         if perception is not None:
             perception.close()

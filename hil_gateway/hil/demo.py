@@ -238,6 +238,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         side: PlantSide | None = None
         proc: subprocess.Popen | None = None
         pump = None
+        plant_cpu_s = [0.0]  # the embedded lockstep plant's CPU time, s (its pump calls)
 
         def service() -> Gateway:  # the gateway's zenoh peer listens on `endpoint`
             kw = {
@@ -271,8 +272,10 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             emu_cfg = EmulatorConfig(clock=opts.clock, status_period_s=0.0)
             if opts.clock == "lockstep":
 
-                def pump() -> None:
+                def pump() -> None:  # the plant's share of the one thread's CPU is counted apart
+                    c0 = time.thread_time()
                     side.emulator.poll(0.0)
+                    plant_cpu_s[0] += time.thread_time() - c0
 
             gw = service()
             perception = make_perception()
@@ -377,7 +380,9 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 return True
             return g.mission_t_s >= duration - 1e-9
 
+        cpu0 = time.process_time()
         res = run_loop(gw, sched, done=done)
+        run_cpu_s = time.process_time() - cpu0
         if telemetry is not None:
             telemetry.close()
         if side is not None:
@@ -385,6 +390,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             if emu_thread is not None:
                 emu_thread.join(timeout=5.0)
             plant_report = side.finish()
+            plant_report.cpu_s = plant_cpu_s[0] if opts.clock == "lockstep" else math.nan
         if proc is not None:
             proc.terminate()
             try:
@@ -433,6 +439,9 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             "errors_measured_on": "plant" if true_pose else "estimate",
             "cycle_late_ms": {k: v for k, v in sched_stats.items() if k.startswith("late")},
             "cycle_busy_ms": {k: v for k, v in sched_stats.items() if k.startswith("busy")},
+            "cpu_per_period_ms": _cpu_split(
+                res.cycles, run_cpu_s, plant_report, gw, cycle_log, side is not None
+            ),
             "feedback_to_command_ms": {
                 "p50": float(np.percentile(lat, 50)) if lat.size else None,
                 "p99": float(np.percentile(lat, 99)) if lat.size else None,
@@ -450,6 +459,34 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             bus_log, trace, can_cfg, out, title=f"{scenario.name} over CAN ({opts.bus}, {opts.clock})"
         )
     return DemoResult(metrics, plant_report, gw, runlog, cycle_log)
+
+
+def _cpu_split(
+    periods: int, run_cpu_s: float, plant: PlantReport, gw: Gateway, cycle_log: CycleLog, embedded: bool
+) -> dict[str, Any]:
+    """CPU time per control period, ms: the gateway process (of which the controller step), the plant
+    side, and the system calls of the batched SocketCAN wires per period, each side. On a robot PC with
+    a core per process, the gateway's figure is what its core must give each period."""
+    n = max(periods, 1)
+    plant_ms = plant.cpu_s * 1e3 / n if math.isfinite(plant.cpu_s) and plant.cpu_s > 0 else None
+    # embedded: one process; lockstep counts the plant's pump apart, realtime cannot (its own thread)
+    gw_ms = run_cpu_s * 1e3 / n - (plant_ms if embedded and plant_ms is not None else 0.0)
+    solve = [s for s in cycle_log.solve_s if math.isfinite(s)]
+    gw_io, plant_io = getattr(gw.buses, "io_stats", dict)(), plant.bus_io
+    return {
+        "periods": periods,
+        "gateway_ms": gw_ms,
+        "gateway_ms_includes_plant": embedded and plant_ms is None,
+        "gateway_controller_step_ms_mean": 1e3 * float(np.mean(solve)) if solve else None,
+        "plant_ms": plant_ms,
+        "gateway_syscalls_per_period": gw_io.get("syscalls", 0) / n if gw_io.get("batched_wires") else None,
+        "plant_syscalls_per_period": plant_io.get("syscalls", 0) / n
+        if plant_io.get("batched_wires")
+        else None,
+        "gateway_frames_per_period": (gw_io.get("frames_in", 0) + gw_io.get("frames_out", 0)) / n
+        if gw_io.get("batched_wires")
+        else None,
+    }
 
 
 class _Tap:

@@ -146,6 +146,10 @@ class PlantReport:
     plant: dict = field(default_factory=dict)  # the plant profile and seed (metrics.json "plant")
     # the plant's true trajectory, one row per control period: (t_s, arc length m, speed m/s, max |slip|)
     true_log: list[tuple[float, float, float, float]] = field(default_factory=list)
+    # the plant side's CPU time since it was built, s (its process, or its thread in the embedded
+    # realtime demo; lockstep: the pump's share of the one thread), and its buses' system calls / frames
+    cpu_s: float = 0.0
+    bus_io: dict = field(default_factory=dict)
 
 
 class PlantSide:
@@ -305,6 +309,7 @@ class PlantSide:
         r.final_state = [float(v) for v in ph.state]
         r.final_t_s = float(self.emulator.t_s)
         r.emulator_stats = dict(self.emulator.stats)
+        r.bus_io = getattr(self.buses, "io_stats", dict)()
         if self.perception is not None:
             r.perception_published = int(self.perception.core.published)
         return r
