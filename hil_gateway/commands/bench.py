@@ -1,4 +1,5 @@
-"""``hil-gateway bench``: MPC solve-time benchmark (No.1/No.2 x rti/ipopt) and the event-triggering figure."""
+"""``hil-gateway bench``: MPC solve-time benchmark (No.1/No.2 x rti/ipopt/fatrop) and the event-triggering
+figure."""
 
 from __future__ import annotations
 
@@ -14,8 +15,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", default="test1", help="scenario of the recorded trajectory (test1)")
     parser.add_argument("--start", type=int, default=150, help="first cycle of the window (150 = 3 s)")
     parser.add_argument("--cycles", type=int, default=300, help="cycles in the window for RTI (300)")
-    parser.add_argument("--ipopt-cycles", type=int, default=100, help="cycles in the window for IPOPT (100)")
+    parser.add_argument(
+        "--ipopt-cycles", type=int, default=100, help="cycles in the window for IPOPT and FATROP (100)"
+    )
     parser.add_argument("--no-lbfgs", action="store_true", help="skip the IPOPT limited-memory variant")
+    parser.add_argument("--no-fatrop", action="store_true", help="skip the FATROP baseline")
     parser.add_argument(
         "--event-figure-only", action="store_true", help="only the Test 4 event-trigger figure"
     )
@@ -30,7 +34,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from hil_gateway.control.config import ControllerConfig
-    from hil_gateway.hil.bench import pin_to_one_core, record_trajectory, replay, replay_interleaved
+    from hil_gateway.hil.bench import (
+        add_speedups,
+        pin_to_one_core,
+        record_trajectory,
+        replay,
+        replay_interleaved,
+    )
     from hil_gateway.model.params import load_robot_params
     from hil_gateway.world.scenario import load_scenario
 
@@ -47,30 +57,46 @@ def run(args: argparse.Namespace) -> int:
         ("rti", {"solver": "rti"}, args.cycles),
         ("ipopt", {"solver": "ipopt"}, args.ipopt_cycles),
         ("ipopt-lbfgs", {"solver": "ipopt", "ipopt_hessian": "limited-memory"}, args.ipopt_cycles),
+        ("fatrop", {"solver": "fatrop"}, args.ipopt_cycles),
     )
     entries = []
     for name in ("no1", "no2") if traj is not None else ():
         for label, overrides, cycles in variants:
-            if label == "ipopt-lbfgs" and args.no_lbfgs:
+            if (label == "ipopt-lbfgs" and args.no_lbfgs) or (label == "fatrop" and args.no_fatrop):
                 continue
             cfg = ControllerConfig.preset(name, **overrides)
             print(f"  {name} {label}: {cycles} cycles from cycle {args.start} ...", flush=True)
             entry = replay(traj, scenario, params, cfg, args.start, cycles)
             entry["solver"] = label
             entries.append(entry)
-    for e in entries:  # the baseline is IPOPT with the exact Hessian
-        base = next(b for b in entries if b["controller"] == e["controller"] and b["solver"] == "ipopt")
-        e["speedup_vs_ipopt"] = base["solve_ms_median"] / e["solve_ms_median"]
+    add_speedups(entries)  # against the fastest converged solver of the same run (and IPOPT)
     out = {"scenario": scenario.name, "cpu": cpu, "window_start_cycle": args.start, "entries": entries}
 
+    def ratio(v: float | None) -> str:
+        return "-" if v is None else f"{v:.1f}x"
+
     print()
-    head = ("controller", "solver", "cycles", "median ms", "p99 ms", "max ms", "speed-up")
-    print("{:>10} {:>11} {:>6} {:>10} {:>8} {:>8} {:>9}".format(*head))
+    head = (
+        "controller",
+        "solver",
+        "cycles",
+        "iter",
+        "median ms",
+        "p99 ms",
+        "max ms",
+        "vs fastest",
+        "vs ipopt",
+    )
+    print("{:>10} {:>11} {:>6} {:>5} {:>10} {:>8} {:>8} {:>10} {:>9}".format(*head))
     for e in entries:
         print(
-            f"{e['controller']:>10} {e['solver']:>11} {e['cycles']:>6} {e['solve_ms_median']:>10.3f} "
-            f"{e['solve_ms_p99']:>8.3f} {e['solve_ms_max']:>8.3f} {e['speedup_vs_ipopt']:>8.1f}x"
+            f"{e['controller']:>10} {e['solver']:>11} {e['cycles']:>6} {e['iterations_mean']:>5.2f} "
+            f"{e['solve_ms_median']:>10.3f} {e['solve_ms_p99']:>8.3f} {e['solve_ms_max']:>8.3f} "
+            f"{ratio(e['speedup_vs_fastest_converged']):>10} {ratio(e['speedup_vs_ipopt']):>9}"
         )
+    for name in dict.fromkeys(e["controller"] for e in entries):
+        best = next(e["fastest_converged_solver"] for e in entries if e["controller"] == name)
+        print(f"{name}: fastest converged solver {best}")
 
     if not args.no_event_figure:
         sc4 = load_scenario("test4", wheel_radius_m=params.wheel_radius_m)

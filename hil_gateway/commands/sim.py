@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from hil_gateway.commands.common import add_duration_argument, add_plant_arguments
+from hil_gateway.control.config import SOLVERS
 
 HELP = "closed-loop simulation of a scenario without CAN (metrics.json + plots)"
 
@@ -19,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", required=True, type=Path, help="output folder")
     parser.add_argument("--controller", choices=("no1", "no2"), help="override the scenario's controller")
-    parser.add_argument("--solver", choices=("rti", "ipopt"), default="rti", help="MPC solver (default rti)")
+    parser.add_argument("--solver", choices=SOLVERS, default="rti", help="MPC solver (default rti)")
     add_duration_argument(parser, help="simulated time, s (default: the scenario's)")
     parser.add_argument("--robot", type=Path, help="robot parameter file (default: shipped robot.toml)")
     parser.add_argument("--no-horizon-cut", action="store_true", help="disable the eq 13 horizon cut")

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from hil_gateway.commands.common import add_duration_argument
+from hil_gateway.control.config import SOLVERS
 
 HELP = "campaign of closed-loop runs (plant draws x seeds x settings grid) on a local pool or Ray"
 
@@ -42,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--mode", choices=("sim", "demo"), help="closed-loop sim or lockstep demo over CAN")
     parser.add_argument("--controller", choices=("no1", "no2"), help="controller preset for every scenario")
-    parser.add_argument("--solver", choices=("rti", "ipopt"), help="MPC solver")
+    parser.add_argument("--solver", choices=SOLVERS, help="MPC solver")
     add_duration_argument(
         parser, help="simulated time per run, s (default: the sweep file's, else the scenario's)"
     )

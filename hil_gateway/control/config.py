@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-SOLVERS = ("rti", "ipopt")
+SOLVERS = ("rti", "ipopt", "fatrop")
 
 
 @dataclass(frozen=True)
@@ -17,7 +17,8 @@ class ControllerConfig:
         np_steps: prediction steps Np.
         nc_steps: control steps Nc; the input of step Nc-1 is held until Np (move blocking).
         dt_s: MPC sample time = control period, s (20 ms: the service's 50 Hz cycle, docs/controller.md).
-        solver: "rti" (real-time iteration, condensed dense QP) or "ipopt" (full NLP, baseline).
+        solver: "rti" (real-time iteration, condensed dense QP), "ipopt" or "fatrop" (the full NLP solved
+            to convergence, baselines; fatrop_solver.py).
         q_pos: Q[0] of the paper's Q = diag(1.0, 10.0): weight of the position error (X and Y).
         q_yaw: Q[1]: weight of the yaw error.
         r_u: R = r_u I (4x4) on the motor torques.

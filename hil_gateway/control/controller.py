@@ -22,13 +22,14 @@ import numpy as np
 
 from hil_gateway.control.behaviours import BehaviourPlanner, Progress, RobotGeometry, TriggerConfig
 from hil_gateway.control.config import ControllerConfig
-from hil_gateway.control.mpc import PredictionModel, SolveResult, StageData, block_index, make_solver
+from hil_gateway.control.mpc import PredictionModel, SolveResult, StageData, block_index
 from hil_gateway.control.reference import (
     ReferenceConfig,
     ReferenceManager,
     ReferenceStatus,
     offset_reference,
 )
+from hil_gateway.control.solvers import make_solver
 from hil_gateway.control.types import ControlCommand, LegState
 from hil_gateway.model.dynamics import N_U, N_X
 from hil_gateway.model.params import RobotParams

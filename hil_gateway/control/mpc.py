@@ -47,6 +47,7 @@ import numpy as np
 
 from hil_gateway.control.compiled import BufferedFunction, compile_function
 from hil_gateway.control.config import ControllerConfig
+from hil_gateway.control.nlp_codegen import compiled_nlpsol
 from hil_gateway.model.dynamics import N_P, N_U, N_X, continuous_dynamics
 from hil_gateway.model.params import RobotParams
 
@@ -838,6 +839,16 @@ class RtiSolver:
         return SolveResult(U, X, True, "ok", info=info)
 
 
+IPOPT_WARM_OPTS = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.mu_init": 1e-6,
+    "ipopt.warm_start_bound_push": 1e-6,
+    "ipopt.warm_start_mult_bound_push": 1e-6,
+}
+"""IPOPT options of a warm-started solve (the previous cycle's primal and dual solution, shifted): 3.0
+iterations per cycle on the bench's trajectory instead of 5.0 (No.1), same tolerance."""
+
+
 class IpoptSolver:
     """The same problem as a multiple-shooting NLP solved to convergence by IPOPT (baseline)."""
 
@@ -894,21 +905,36 @@ class IpoptSolver:
             "ipopt.max_iter": cfg.ipopt_max_iter,
             "ipopt.tol": cfg.ipopt_tol,
             "ipopt.sb": "yes",
-            "expand": True,
             "ipopt.hessian_approximation": cfg.ipopt_hessian,
         }
         if cfg.timeout_s is not None:
             opts["ipopt.max_cpu_time"] = max(cfg.timeout_s, 1e-6)
-        self.nlp = ca.nlpsol("mpc_ipopt", "ipopt", {"x": w, "p": pvec, "f": J, "g": g}, opts)
+        # the NLP's functions in compiled C (nlp_codegen); a second instance for the warm start (the
+        # previous cycle's primal and dual solution, shifted): small initial barrier and bound pushes
+        nlp = {"x": w, "p": pvec, "f": J, "g": g}
+        name = f"hil_ipopt_{N}_{nc}_{cfg.ipopt_hessian[:5]}"
+        self.nlp, self.build = compiled_nlpsol(name, "ipopt", nlp, opts, model.compile)
+        self.nlp_warm, _ = compiled_nlpsol(name, "ipopt", nlp, {**opts, **IPOPT_WARM_OPTS}, model.compile)
+        self._lam: tuple[np.ndarray, np.ndarray] | None = None
         self.q, self.s, self.r = q, s, r
         self.idx = idx
         self.nx_vars = N_X * (N + 1)
         self.lbw = np.concatenate([np.full(self.nx_vars, -np.inf), np.full(N_U * nc, cfg.u_min_nm)])
         self.ubw = np.concatenate([np.full(self.nx_vars, np.inf), np.full(N_U * nc, cfg.u_max_nm)])
-        self.lam_g = None
 
     def reset(self) -> None:
-        """Nothing to forget (interface of RtiSolver)."""
+        """Forget the multipliers of the previous solution (the next solve starts cold)."""
+        self._lam = None
+
+    def _shift_duals(self, lam_x: np.ndarray, lam_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The multipliers shifted by one stage, as the controller shifts U and X for the next cycle."""
+        N, nc = self.cfg.np_steps, self.cfg.nc_steps
+        gx = lam_g[N_X:].reshape(N, N_X)
+        ux = lam_x[self.nx_vars :].reshape(nc, N_U)
+        return (
+            np.concatenate([lam_x[: self.nx_vars], ux[1:].reshape(-1), ux[-1]]),
+            np.concatenate([lam_g[:N_X], gx[1:].reshape(-1), gx[-1]]),
+        )
 
     def solve(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, iterations: int = 1) -> SolveResult:
         """Solve to convergence from the guess; never raises on numerical trouble."""
@@ -948,13 +974,18 @@ class IpoptSolver:
         w0 = np.concatenate([X0.reshape(-1), Ubar.reshape(-1)])
         if not (np.all(np.isfinite(pvec)) and np.all(np.isfinite(w0))):
             return SolveResult(Ubar, Xbar, False, "non-finite problem data")
+        lam, self._lam = self._lam, None
+        nlp = self.nlp if lam is None else self.nlp_warm
+        warm = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
         try:
-            sol = self.nlp(x0=w0, p=pvec, lbx=self.lbw, ubx=self.ubw, lbg=0.0, ubg=0.0)
+            sol = nlp(x0=w0, p=pvec, lbx=self.lbw, ubx=self.ubw, lbg=0.0, ubg=0.0, **warm)
         except RuntimeError as e:
             return SolveResult(Ubar, Xbar, False, f"ipopt error: {e}")
-        st = self.nlp.stats()
+        st = nlp.stats()
         wopt = np.asarray(sol["x"]).ravel()
         ok = bool(st["success"]) and np.all(np.isfinite(wopt))
+        if ok:
+            self._lam = self._shift_duals(np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         X = wopt[: self.nx_vars].reshape(N + 1, N_X)
         U = wopt[self.nx_vars :].reshape(nc, N_U)
         if not ok:
@@ -962,11 +993,6 @@ class IpoptSolver:
                 Ubar, Xbar, False, f"ipopt: {st['return_status']}", int(st.get("iter_count", 0))
             )
         return SolveResult(U, X, True, str(st["return_status"]), int(st.get("iter_count", 0)))
-
-
-def make_solver(model: PredictionModel, cfg: ControllerConfig):
-    """The solver the configuration selects."""
-    return RtiSolver(model, cfg) if cfg.solver == "rti" else IpoptSolver(model, cfg)
 
 
 def timed(fn, *args, **kwargs):

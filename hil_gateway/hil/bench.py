@@ -1,4 +1,5 @@
-"""Solve-time benchmark: controllers No.1/No.2 x solvers rti/ipopt on the same closed-loop trajectory.
+"""Solve-time benchmark: controllers No.1/No.2 x solvers (RTI; IPOPT and FATROP to convergence) on the
+same closed-loop trajectory.
 
 1. A reference closed-loop run (Test 1, No.1, RTI) records the plant state of every cycle.
 2. Each (controller, solver) entry gets a fresh controller and steps through the same recorded states in
@@ -72,7 +73,7 @@ def replay_interleaved(
     see the same machine load (for comparisons on a shared machine)."""
     ctls = [EventMpcController(cfg, params, scenario) for cfg in cfgs]
     end = min(len(traj.t), start + cycles)
-    rec = [{"solve": [], "cpu": [], "gamma": [], "ok": [], "n_eff": []} for _ in cfgs]
+    rec = [{"solve": [], "cpu": [], "gamma": [], "ok": [], "n_eff": [], "iterations": []} for _ in cfgs]
     for k in range(start, end):
         for ctl, r in zip(ctls, rec, strict=True):
             c0 = time.process_time()
@@ -82,6 +83,7 @@ def replay_interleaved(
             r["gamma"].append(cmd.gamma)
             r["ok"].append(cmd.solver_ok)
             r["n_eff"].append(cmd.info["n_eff"])
+            r["iterations"].append(cmd.info["iterations"])
     return [_stats(cfg, ctl, r) for cfg, ctl, r in zip(cfgs, ctls, rec, strict=True)]
 
 
@@ -108,6 +110,27 @@ def _stats(cfg: ControllerConfig, ctl: EventMpcController, r: dict) -> dict:
         "cpu_ms_mean_gamma1": float(np.mean(c[g])) if np.any(g) else None,
         "cpu_ms_mean_gamma0": float(np.mean(c[~g])) if np.any(~g) else None,
         "n_eff_mean": float(np.mean(r["n_eff"][1:])),
+        "iterations_mean": float(np.mean(r["iterations"][1:])),
         "fallbacks": int(np.sum(~np.array(ok[1:], bool))),
-        "build": getattr(ctl.model, "build", ""),
+        "build": getattr(ctl.solver, "build", getattr(ctl.model, "build", "")),
     }
+
+
+CONVERGED_SOLVERS = ("ipopt", "ipopt-lbfgs", "fatrop")
+"""Bench entries (solver labels) whose solver runs to convergence: the baselines of the speed-up."""
+
+
+def add_speedups(entries: list[dict]) -> None:
+    """Per controller: ``fastest_converged_solver`` (lowest median among the converged baselines of the
+    same run), ``speedup_vs_fastest_converged`` and ``speedup_vs_ipopt`` (exact-Hessian IPOPT) of each
+    entry, as ratios of the median solve times (None without such a baseline)."""
+    for e in entries:
+        same = [b for b in entries if b["controller"] == e["controller"]]
+        conv = [b for b in same if b["solver"] in CONVERGED_SOLVERS and b["fallbacks"] == 0]
+        best = min(conv, key=lambda b: b["solve_ms_median"], default=None)
+        ipopt = next((b for b in same if b["solver"] == "ipopt"), None)
+        e["fastest_converged_solver"] = None if best is None else best["solver"]
+        e["speedup_vs_fastest_converged"] = (
+            None if best is None else best["solve_ms_median"] / e["solve_ms_median"]
+        )
+        e["speedup_vs_ipopt"] = None if ipopt is None else ipopt["solve_ms_median"] / e["solve_ms_median"]

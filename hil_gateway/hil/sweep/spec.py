@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from hil_gateway.control.config import ControllerConfig
+from hil_gateway.control.config import SOLVERS, ControllerConfig
 from hil_gateway.errors import ConfigError
 from hil_gateway.hil.sweep.plant import PlantDrawError, check_draw_key, read_robot_doc, surfaces_of
 from hil_gateway.resources import data_path
@@ -321,7 +321,7 @@ def spec_from_dict(doc: Mapping[str, Any], src: str = "<dict>", base_dir: Path |
     controller = sweep.get("controller")
     if controller is not None and controller not in ("no1", "no2"):
         raise SweepSpecError(f"{where('controller')}: must be 'no1' or 'no2', got {controller!r}")
-    solver = _choice(sweep, "solver", "rti", ("rti", "ipopt"), where)
+    solver = _choice(sweep, "solver", "rti", SOLVERS, where)
     duration = sweep.get("duration_s")
     if duration is not None and (
         isinstance(duration, bool) or not isinstance(duration, int | float) or not duration > 0
