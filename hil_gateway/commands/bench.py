@@ -80,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         "controller",
         "solver",
         "cycles",
+        "fails",
         "iter",
         "median ms",
         "p99 ms",
@@ -87,16 +88,17 @@ def run(args: argparse.Namespace) -> int:
         "vs fastest",
         "vs ipopt",
     )
-    print("{:>10} {:>11} {:>6} {:>5} {:>10} {:>8} {:>8} {:>10} {:>9}".format(*head))
+    print("{:>10} {:>11} {:>6} {:>5} {:>6} {:>10} {:>8} {:>8} {:>10} {:>9}".format(*head))
     for e in entries:
         print(
-            f"{e['controller']:>10} {e['solver']:>11} {e['cycles']:>6} {e['iterations_mean']:>5.2f} "
+            f"{e['controller']:>10} {e['solver']:>11} {e['cycles']:>6} {e['fallbacks']:>5} "
+            f"{e['iterations_mean']:>6.2f} "
             f"{e['solve_ms_median']:>10.3f} {e['solve_ms_p99']:>8.3f} {e['solve_ms_max']:>8.3f} "
             f"{ratio(e['speedup_vs_fastest_converged']):>10} {ratio(e['speedup_vs_ipopt']):>9}"
         )
     for name in dict.fromkeys(e["controller"] for e in entries):
         best = next(e["fastest_converged_solver"] for e in entries if e["controller"] == name)
-        print(f"{name}: fastest converged solver {best}")
+        print(f"{name}: fastest converged solver (no failed cycle): {best}")
 
     if not args.no_event_figure:
         sc4 = load_scenario("test4", wheel_radius_m=params.wheel_radius_m)
