@@ -38,7 +38,6 @@ def run(args: argparse.Namespace) -> int:
         add_speedups,
         pin_to_one_core,
         record_trajectory,
-        replay,
         replay_interleaved,
     )
     from hil_gateway.model.params import load_robot_params
@@ -59,16 +58,26 @@ def run(args: argparse.Namespace) -> int:
         ("ipopt-lbfgs", {"solver": "ipopt", "ipopt_hessian": "limited-memory"}, args.ipopt_cycles),
         ("fatrop", {"solver": "fatrop"}, args.ipopt_cycles),
     )
+    variants = tuple(
+        v
+        for v in variants
+        if not ((v[0] == "ipopt-lbfgs" and args.no_lbfgs) or (v[0] == "fatrop" and args.no_fatrop))
+    )
     entries = []
     for name in ("no1", "no2") if traj is not None else ():
-        for label, overrides, cycles in variants:
-            if (label == "ipopt-lbfgs" and args.no_lbfgs) or (label == "fatrop" and args.no_fatrop):
+        # the RTI alone; the converged baselines stepped alternately cycle by cycle (same machine load)
+        for group in ([v for v in variants if v[0] == "rti"], [v for v in variants if v[0] != "rti"]):
+            if not group:
                 continue
-            cfg = ControllerConfig.preset(name, **overrides)
-            print(f"  {name} {label}: {cycles} cycles from cycle {args.start} ...", flush=True)
-            entry = replay(traj, scenario, params, cfg, args.start, cycles)
-            entry["solver"] = label
-            entries.append(entry)
+            cycles = group[0][2]
+            labels = ", ".join(v[0] for v in group)
+            print(f"  {name} {labels}: {cycles} cycles from cycle {args.start} ...", flush=True)
+            cfgs = [ControllerConfig.preset(name, **v[1]) for v in group]
+            for (label, _, _), entry in zip(
+                group, replay_interleaved(traj, scenario, params, cfgs, args.start, cycles), strict=True
+            ):
+                entry["solver"] = label
+                entries.append(entry)
     add_speedups(entries)  # against the fastest converged solver of the same run (and IPOPT)
     out = {"scenario": scenario.name, "cpu": cpu, "window_start_cycle": args.start, "entries": entries}
 

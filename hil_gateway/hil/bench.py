@@ -4,7 +4,10 @@ same closed-loop trajectory.
 1. A reference closed-loop run (Test 1, No.1, RTI) records the plant state of every cycle.
 2. Each (controller, solver) entry gets a fresh controller and steps through the same recorded states in
    a window of cycles (warm-starting from its own previous solution, as in closed loop); the first
-   cycle (cold start) is left out of the statistics.
+   cycle (cold start) is left out of the statistics. ``hil-gateway bench`` steps the converged baselines
+   (IPOPT, its L-BFGS variant, FATROP) of a controller alternately cycle by cycle (``replay_interleaved``)
+   so that they see the same machine load; the speed-up is against the fastest of them
+   (``add_speedups``).
 3. The process is pinned to one CPU core (``os.sched_setaffinity``) and the BLAS to one thread.
 
 Also measures the event-triggering figure on Test 4: controller time per cycle with the event-based
