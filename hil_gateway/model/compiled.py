@@ -32,7 +32,7 @@ the RTI's condensing against -O2 (measured, docs/controller.md). ``$HIL_GATEWAY_
 (space-separated)."""
 
 
-def _cpu_id() -> str:
+def cpu_id() -> str:
     """The CPU model (part of a library's name: -march=native code must not load on another CPU)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -62,7 +62,7 @@ def compile_function(fn: ca.Function, enabled: bool = True) -> tuple[ca.Function
         src = Path(tmp, cname).read_bytes()
         env_flags = os.environ.get("HIL_GATEWAY_CFLAGS")
         flags = tuple(env_flags.split()) if env_flags else CFLAGS
-        key = src + " ".join(flags).encode() + _cpu_id().encode()
+        key = src + " ".join(flags).encode() + cpu_id().encode()
         digest = hashlib.sha256(key).hexdigest()[:16]
         folder = cache_dir()
         lib = folder / f"{fn.name()}_{digest}.so"
