@@ -10,16 +10,13 @@ evaluated by the virtual machine instead (same results).
 
 from __future__ import annotations
 
-import hashlib
 import os
-import shutil
-import subprocess
 import tempfile
 from pathlib import Path
 
 import casadi as ca
 
-from hil_gateway.model.compiled import CFLAGS, cache_dir, cpu_id
+from hil_gateway.model.compiled import build_library
 
 
 def compiled_nlpsol(
@@ -34,12 +31,7 @@ def compiled_nlpsol(
     plain = {**opts, "expand": True}
     if not enabled:
         return ca.nlpsol(name, plugin, nlp, plain), "disabled"
-    gcc = shutil.which("gcc") or shutil.which("cc")
-    if gcc is None:
-        return ca.nlpsol(name, plugin, nlp, plain), "no C compiler"
     base = ca.nlpsol(name, plugin, nlp, {**opts, "expand": False})
-    env_flags = os.environ.get("HIL_GATEWAY_CFLAGS")
-    flags = tuple(env_flags.split()) if env_flags else CFLAGS
     with tempfile.TemporaryDirectory() as tmp:
         src_path = Path(tmp, f"{name}_nlp.c")
         cwd = os.getcwd()
@@ -48,25 +40,9 @@ def compiled_nlpsol(
             base.generate_dependencies(src_path.name, {"with_header": False})
         finally:
             os.chdir(cwd)
-        src = src_path.read_bytes()
-        digest = hashlib.sha256(src + " ".join(flags).encode() + cpu_id().encode()).hexdigest()[:16]
-        folder = cache_dir()
-        lib = folder / f"{name}_nlp_{digest}.so"
-        how = "cached"
-        if not lib.exists():
-            try:
-                folder.mkdir(parents=True, exist_ok=True)
-                part = folder / f".{lib.name}.{os.getpid()}.part"
-                subprocess.run(
-                    [gcc, *flags, "-fPIC", "-shared", str(src_path), "-o", str(part)],
-                    check=True,
-                    capture_output=True,
-                    timeout=600,
-                )
-                os.replace(part, lib)  # atomic: concurrent builders never load a half-written file
-                how = "compiled"
-            except (OSError, subprocess.SubprocessError) as e:
-                return ca.nlpsol(name, plugin, nlp, plain), f"build failed: {e}"
+        lib, how = build_library(src_path, f"{name}_nlp", timeout_s=600.0)
+    if lib is None:
+        return ca.nlpsol(name, plugin, nlp, plain), how
     solver_opts = {k: v for k, v in opts.items() if k != "expand"}
     try:
         return ca.nlpsol(name, plugin, str(lib), solver_opts), how

@@ -43,44 +43,50 @@ def cpu_id() -> str:
     return platform.machine()
 
 
+def build_library(c_file: Path, stem: str, timeout_s: float = 300.0) -> tuple[Path | None, str]:
+    """(library, how): the shared library of the C source ``c_file`` in ``cache_dir()``, built with gcc
+    unless it is there already. ``how`` is "compiled", "cached" or why there is no library (None). The
+    library's name hashes the C source, the gcc flags and the CPU model."""
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        return None, "no C compiler"
+    env_flags = os.environ.get("HIL_GATEWAY_CFLAGS")
+    flags = tuple(env_flags.split()) if env_flags else CFLAGS
+    key = c_file.read_bytes() + " ".join(flags).encode() + cpu_id().encode()
+    folder = cache_dir()
+    lib = folder / f"{stem}_{hashlib.sha256(key).hexdigest()[:16]}.so"
+    if lib.exists():
+        return lib, "cached"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        part = folder / f".{lib.name}.{os.getpid()}.part"
+        subprocess.run(
+            [gcc, *flags, "-fPIC", "-shared", str(c_file), "-o", str(part)],
+            check=True,
+            capture_output=True,
+            timeout=timeout_s,
+        )
+        os.replace(part, lib)  # atomic: concurrent builders never load a half-written file
+    except (OSError, subprocess.SubprocessError) as e:
+        return None, f"build failed: {e}"
+    return lib, "compiled"
+
+
 def compile_function(fn: ca.Function, enabled: bool = True) -> tuple[ca.Function, str]:
     """(function, how): the C-compiled version of ``fn`` if possible, else ``fn`` itself.
 
-    ``how`` is "compiled", "cached" or the reason the plain function is used. The library's name hashes
-    the C source, the gcc flags and the CPU model.
+    ``how`` is "compiled", "cached" or the reason the plain function is used (``build_library``).
     """
     if not enabled:
         return fn, "disabled"
-    gcc = shutil.which("gcc") or shutil.which("cc")
-    if gcc is None:
-        return fn, "no C compiler"
     with tempfile.TemporaryDirectory() as tmp:
         cname = f"{fn.name()}.c"
         cg = ca.CodeGenerator(cname, {"with_header": False})
         cg.add(fn)
         cg.generate(tmp + os.sep)
-        src = Path(tmp, cname).read_bytes()
-        env_flags = os.environ.get("HIL_GATEWAY_CFLAGS")
-        flags = tuple(env_flags.split()) if env_flags else CFLAGS
-        key = src + " ".join(flags).encode() + cpu_id().encode()
-        digest = hashlib.sha256(key).hexdigest()[:16]
-        folder = cache_dir()
-        lib = folder / f"{fn.name()}_{digest}.so"
-        how = "cached"
-        if not lib.exists():
-            try:
-                folder.mkdir(parents=True, exist_ok=True)
-                part = folder / f".{lib.name}.{os.getpid()}.part"
-                subprocess.run(
-                    [gcc, *flags, "-fPIC", "-shared", str(Path(tmp, cname)), "-o", str(part)],
-                    check=True,
-                    capture_output=True,
-                    timeout=300,
-                )
-                os.replace(part, lib)  # atomic: concurrent builders never load a half-written file
-                how = "compiled"
-            except (OSError, subprocess.SubprocessError) as e:
-                return fn, f"build failed: {e}"
+        lib, how = build_library(Path(tmp, cname), fn.name())
+    if lib is None:
+        return fn, how
     try:
         return ca.external(fn.name(), str(lib)), how
     except RuntimeError as e:
