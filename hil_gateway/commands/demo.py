@@ -50,6 +50,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--no-plots", action="store_true", help="skip the PNG plots (metrics and traces only)"
     )
     parser.add_argument(
+        "--no-trace",
+        action="store_true",
+        help="skip the CAN trace and the obstacle-event log (the input of replay-check): over SocketCAN the "
+        "trace tap reads every frame in the gateway's process, about 1 ms a period in User-Mode Linux",
+    )
+    parser.add_argument(
         "--no-telemetry",
         action="store_true",
         help="skip telemetry.mcap (Foxglove) and telemetry.csv (PlotJuggler)",
@@ -79,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
         perception_latency_s=args.perception_latency_s,
         perception_range_m=args.perception_range_m,
         plots=not args.no_plots,
+        trace=not args.no_trace,
         telemetry=not args.no_telemetry,
         plant=args.plant,
         seed=args.seed,
