@@ -12,7 +12,8 @@ Channels live in a ``LocalNetwork``: buses opened with the same network and chan
 ``open_bus`` (hil_gateway.can.buses) opens interface ``"local"`` on the process's default network, so two
 configurations naming the same channel meet, as with ``virtual``. Same semantics as ``virtual`` otherwise:
 a frame is stamped with the sending time, is not received by its sender (unless ``receive_own_messages``),
-and frames are kept until read (nothing is dropped).
+and frames are kept until read (nothing is dropped). Sending or receiving on a bus that is shut down (also a
+receive waiting when it shuts down) raises ``can.CanOperationError``.
 """
 
 from __future__ import annotations
@@ -121,6 +122,8 @@ class LocalBus(can.BusABC):
             return self._rx.popleft(), False
         except IndexError:
             pass
+        if not self._open:
+            raise can.CanOperationError("local bus is shut down")
         if timeout is not None and timeout <= 0.0:
             return None, False
         with self._cond:
@@ -132,6 +135,8 @@ class LocalBus(can.BusABC):
         try:
             return self._rx.popleft(), False
         except IndexError:
+            if not self._open:  # shut down while waiting
+                raise can.CanOperationError("local bus is shut down") from None
             return None, False
 
     def shutdown(self) -> None:
