@@ -104,6 +104,11 @@ class SolveResult:
     info: dict = field(default_factory=dict)
 
 
+def _clip(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """np.clip(x, lo, hi) for scalar bounds without np.clip's dispatch (about 8 us against 2 us)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def block_index(cfg: ControllerConfig) -> np.ndarray:
     """(N,) index of the input block used at each prediction step (held after Nc)."""
     return np.minimum(np.arange(cfg.np_steps), cfg.nc_steps - 1)
@@ -801,7 +806,7 @@ class RtiSolver:
             accepted = False
             for i in range(cfg.max_backtracks + 1):
                 alpha = 0.5**i
-                Ua = np.clip(Ubar + alpha * dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
+                Ua = _clip(Ubar + alpha * dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
                 cost_a, tha, chk = self._merit(Xlin, dX, alpha, Ua, data, Wq, Ws, Mu)
                 phia = cost_a + tha
                 armijo = phia <= phi0 - cfg.armijo_eta * alpha * max(pred, 0.0)
@@ -818,10 +823,10 @@ class RtiSolver:
             info.update(alpha=alpha, merit0=phi0, merit=phia, gap0=th0, gap=tha)
         else:
             info["alpha"] = 1.0
-            U1 = np.clip(Ubar + dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
+            U1 = _clip(Ubar + dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
             _, _, chk = self._merit(Xlin, dX, 1.0, U1, data, Wq, Ws, Mu)
         info["time_ms"]["safeguard"] = 1e3 * (time.perf_counter() - t3)
-        U = np.clip(ub + alpha * dU, cfg.u_min_nm, cfg.u_max_nm).reshape(cfg.nc_steps, N_U)
+        U = _clip(ub + alpha * dU, cfg.u_min_nm, cfg.u_max_nm).reshape(cfg.nc_steps, N_U)
         X = Xlin + alpha * dX
         reason = self._check_plan(X, data, chk)
         if not reason and final and cfg.line_search:

@@ -133,7 +133,7 @@ class Path:
         self.psi = heading0_rad + dpsi
 
     def _clip(self, s_m):
-        return np.clip(s_m, 0.0, self.length_m)
+        return np.minimum(np.maximum(s_m, 0.0), self.length_m)  # np.clip without its dispatch cost
 
     def pose_at(self, s_m: float) -> tuple[float, float, float]:
         """(X m, Y m, psi rad) at arc length s_m; beyond the ends the path continues straight."""
@@ -178,8 +178,8 @@ class Path:
         """
         lo, hi = 0, len(self.s)
         if s_hint_m is not None and window_m is not None and math.isfinite(s_hint_m):
-            lo = int(np.clip(np.searchsorted(self.s, s_hint_m - window_m), 0, len(self.s) - 1))
-            hi = int(np.clip(np.searchsorted(self.s, s_hint_m + window_m), lo + 1, len(self.s)))
+            lo = min(max(int(np.searchsorted(self.s, s_hint_m - window_m)), 0), len(self.s) - 1)
+            hi = min(max(int(np.searchsorted(self.s, s_hint_m + window_m)), lo + 1), len(self.s))
         d2 = (self.x[lo:hi] - X_m) ** 2 + (self.y[lo:hi] - Y_m) ** 2
         i = lo + int(np.argmin(d2))
         c, sn = np.cos(self.psi[i]), np.sin(self.psi[i])

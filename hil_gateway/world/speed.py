@@ -149,7 +149,8 @@ class TimeLaw:
     # ---- evaluation ---------------------------------------------------------------------------------
     def _piece(self, t_s) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(t_s, dtype=float)
-        i = np.clip(np.searchsorted(self._T, t, side="right") - 1, 0, len(self._T) - 1)
+        # np.minimum / np.maximum: np.clip without its dispatch (a few us a call, 7 calls a cycle)
+        i = np.minimum(np.maximum(np.searchsorted(self._T, t, side="right") - 1, 0), len(self._T) - 1)
         return i, np.maximum(t - self._T[i], 0.0)
 
     def s_at(self, t_s) -> np.ndarray:
@@ -171,7 +172,7 @@ class TimeLaw:
             return self.t0_s
         if self.s_final_m is not None and s_m > self.s_final_m + 1e-12:
             return math.inf
-        i = int(np.clip(np.searchsorted(self._S, s_m, side="right") - 1, 0, len(self._S) - 1))
+        i = min(max(int(np.searchsorted(self._S, s_m, side="right")) - 1, 0), len(self._S) - 1)
         ds, v, a = s_m - self._S[i], self._V[i], self._A[i]
         if abs(a) < 1e-12:
             if v <= 0.0:
