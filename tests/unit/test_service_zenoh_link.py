@@ -105,18 +105,22 @@ def test_commands_carry_their_sender_and_oversize_payloads_are_counted_unstored(
     pub = other.declare_publisher(KEY_COMMAND)
     time.sleep(0.2)
     pub.put(b'{"command": "resume"}', attachment=b"operator2", source_info=zenoh.SourceInfo(pub.id, 1))
-    other.put(KEY_COMMAND, b"x" * 5000)  # over MAX_COMMAND_BYTES
-    other.put(KEY_OBSTACLES, b"y" * 100_000)  # over the obstacle cap
     cmds: list = []
     assert _wait(lambda: cmds.extend(gw.commands.drain()) or len(cmds) >= 2, timeout_s=60.0)
     assert [c.sender for c in cmds] == ["operator.console-1", f"operator2@{str(other.zid())[:8]}"]
-    # generous: a 100 kB sample crosses the loopback link in pieces, slowly on a loaded CI machine; at
-    # least once (in the full suite the same oversize sample was counted twice: the point is that it is
-    # counted and never stored)
-    assert _wait(
-        lambda: gw.commands.rejected["oversize"] >= 1 and gw.obstacles.rejected["oversize"] >= 1,
-        timeout_s=60.0,
-    )
+
+    def oversize_counted() -> bool:
+        return gw.commands.rejected["oversize"] >= 1 and gw.obstacles.rejected["oversize"] >= 1
+
+    # a 100 kB sample crosses the loopback link in pieces; on a loaded CI machine one was once not
+    # delivered within 60 s, so the samples are sent again every 2 s until both were counted (the point:
+    # an oversize payload that arrives is counted and never stored)
+    deadline = time.monotonic() + 60.0
+    while not oversize_counted() and time.monotonic() < deadline:
+        other.put(KEY_COMMAND, b"x" * 5000)  # over MAX_COMMAND_BYTES
+        other.put(KEY_OBSTACLES, b"y" * 100_000)  # over the obstacle cap
+        _wait(oversize_counted, timeout_s=2.0)
+    assert oversize_counted()
     assert gw.obstacles.drain() == [] and gw.commands.drain() == []
     pub.undeclare()
 
