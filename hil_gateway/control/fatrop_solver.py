@@ -36,6 +36,7 @@ from hil_gateway.control.mpc import (
     SolveResult,
     StageData,
     block_index,
+    solve_nlp,
     weights,
 )
 from hil_gateway.control.nlp_codegen import compiled_nlpsol
@@ -223,20 +224,11 @@ class FatropSolver:
         if not (np.all(np.isfinite(pvec)) and np.all(np.isfinite(w0))):
             return SolveResult(Ubar, Xbar, False, "non-finite problem data")
         lam, self._lam = self._lam, None
-        nlp = self.nlp if lam is None else self.nlp_warm
-        warm = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-        try:
-            sol = nlp(x0=w0, p=pvec, lbx=self.lbw, ubx=self.ubw, lbg=0.0, ubg=0.0, **warm)
-        except RuntimeError as e:
-            return SolveResult(Ubar, Xbar, False, f"fatrop error: {e}")
-        st = nlp.stats()
-        wopt = np.asarray(sol["x"]).ravel()
-        iters = int(st.get("iter_count", 0))
-        if bool(st["success"]) and np.all(np.isfinite(wopt)):
-            lx, lg = np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel()
-            self._lam = (lx[self._xshift], lg[self._gshift])
-        if not (bool(st["success"]) and np.all(np.isfinite(wopt))):
-            return SolveResult(Ubar, Xbar, False, f"fatrop: {st.get('return_status', '?')}", iters)
-        X = np.stack([wopt[o : o + N_X] for o in self.s_off])
-        U = np.stack([wopt[o + NS : o + NS + N_U] for o in self.s_off[:nc]])
-        return SolveResult(U, X, True, str(st.get("return_status", "ok")), iters, {"cost": float(sol["f"])})
+        sol = solve_nlp(self.nlp, self.nlp_warm, lam, w0, pvec, self.lbw, self.ubw)
+        if sol.w is None:
+            return SolveResult(Ubar, Xbar, False, f"fatrop{sol.error}", sol.iterations)
+        lx, lg = sol.duals
+        self._lam = (lx[self._xshift], lg[self._gshift])
+        X = np.stack([sol.w[o : o + N_X] for o in self.s_off])
+        U = np.stack([sol.w[o + NS : o + NS + N_U] for o in self.s_off[:nc]])
+        return SolveResult(U, X, True, sol.status, sol.iterations, {"cost": sol.cost})

@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -980,24 +981,47 @@ class IpoptSolver:
         if not (np.all(np.isfinite(pvec)) and np.all(np.isfinite(w0))):
             return SolveResult(Ubar, Xbar, False, "non-finite problem data")
         lam, self._lam = self._lam, None
-        nlp = self.nlp if lam is None else self.nlp_warm
-        warm = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
-        try:
-            sol = nlp(x0=w0, p=pvec, lbx=self.lbw, ubx=self.ubw, lbg=0.0, ubg=0.0, **warm)
-        except RuntimeError as e:
-            return SolveResult(Ubar, Xbar, False, f"ipopt error: {e}")
-        st = nlp.stats()
-        wopt = np.asarray(sol["x"]).ravel()
-        ok = bool(st["success"]) and np.all(np.isfinite(wopt))
-        if ok:
-            self._lam = self._shift_duals(np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-        X = wopt[: self.nx_vars].reshape(N + 1, N_X)
-        U = wopt[self.nx_vars :].reshape(nc, N_U)
-        if not ok:
-            return SolveResult(
-                Ubar, Xbar, False, f"ipopt: {st['return_status']}", int(st.get("iter_count", 0))
-            )
-        return SolveResult(U, X, True, str(st["return_status"]), int(st.get("iter_count", 0)))
+        sol = solve_nlp(self.nlp, self.nlp_warm, lam, w0, pvec, self.lbw, self.ubw)
+        if sol.w is None:
+            return SolveResult(Ubar, Xbar, False, f"ipopt{sol.error}", sol.iterations)
+        self._lam = self._shift_duals(*sol.duals)
+        X = sol.w[: self.nx_vars].reshape(N + 1, N_X)
+        U = sol.w[self.nx_vars :].reshape(nc, N_U)
+        return SolveResult(U, X, True, sol.status, sol.iterations)
+
+
+@dataclass
+class NlpSolution:
+    """One NLP solve: ``w`` the solution (None: it raised or did not converge to a finite point), the
+    duals (lam_x, lam_g) of a solution, the solver's return status, iterations, objective, and ``error``:
+    "" when solved, ": <status>" when not converged, " error: <exception>" when the solver raised."""
+
+    w: np.ndarray | None
+    duals: tuple[np.ndarray, np.ndarray]
+    status: str
+    iterations: int
+    cost: float
+    error: str
+
+
+def solve_nlp(cold: Any, warm: Any, lam: Any, w0: np.ndarray, p: np.ndarray, lbw, ubw) -> NlpSolution:
+    """Solve an NLP baseline (IPOPT, FATROP) from ``w0``: with ``warm`` and the duals ``lam`` (lam_x0,
+    lam_g0) when the previous cycle gave them, else with ``cold``; equality constraints g = 0. Never
+    raises on numerical trouble."""
+    nlp = cold if lam is None else warm
+    kw = {} if lam is None else {"lam_x0": lam[0], "lam_g0": lam[1]}
+    none = (np.zeros(0), np.zeros(0))
+    try:
+        sol = nlp(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0, **kw)
+    except RuntimeError as e:
+        return NlpSolution(None, none, "exception", 1, math.nan, f" error: {e}")  # as SolveResult's default
+    st = nlp.stats()
+    status, iterations = str(st.get("return_status", "?")), int(st.get("iter_count", 0))
+    w = np.asarray(sol["x"]).ravel()
+    if not (bool(st.get("success")) and np.all(np.isfinite(w))):
+        return NlpSolution(None, none, status, iterations, math.nan, f": {status}")
+    duals = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+    return NlpSolution(w, duals, status, iterations, float(sol["f"]), "")
 
 
 def timed(fn, *args, **kwargs):
