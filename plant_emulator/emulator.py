@@ -630,7 +630,7 @@ class Emulator:
 
     def _send_heartbeats(self, t: float) -> None:
         """The heartbeat of each node whose producer heartbeat time (0x1017) is due at ``t``, in one send
-        per device group."""
+        per bus."""
         due: dict[str, list[can.Message]] = {}
         for node in self._all_nodes():
             n = node.node_id
@@ -642,9 +642,9 @@ class Emulator:
                 except ValueError:
                     self.stats["encode_error:heartbeat"] += 1
                     continue
-                due.setdefault(self._bus_of(node), []).append(msg)
-        for group, msgs in due.items():
-            self._send(group, lambda msgs=msgs: msgs, "heartbeat")
+                due.setdefault(self._bus_name(node), []).append(msg)
+        for bus, msgs in due.items():
+            self.stats["tx:heartbeat"] += self.buses.send(bus, msgs)
         nxt = [self._next_hb[n] for n, period in self._hb_period_s.items() if period > 0]
         self._hb_due_s = min(nxt, default=math.inf)
 

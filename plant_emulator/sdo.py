@@ -91,7 +91,7 @@ class CanopenNode:
     stats: Counter = field(default_factory=Counter)
     _upload: _Upload | None = None
     _tpdo_data: dict[int, bytes] = field(default_factory=dict)  # the last TPDO frames, not yet in the OD
-    _tpdo_plan: dict[int, tuple[int, bool]] | None = None  # PDO number -> (COB-ID object, default?)
+    _tpdo_plan: dict[int, tuple[int, tuple[int, ...], bool]] | None = None  # see _plan
 
     @classmethod
     def from_eds(
@@ -297,9 +297,9 @@ class CanopenNode:
             self.take_tpdo_values(self._tpdo_data)
             self._tpdo_data = {}
 
-    def _plan(self) -> dict[int, tuple[int, bool]]:
-        """Per TPDO number: its COB-ID object (0x180x sub 1) and whether its mapping is the default one.
-        Kept until an SDO write, set_default or reset touches the objects."""
+    def _plan(self) -> dict[int, tuple[int, tuple[int, ...], bool]]:
+        """Per TPDO number: its COB-ID object (0x180x sub 1), its mapping entries (0x1A0x) and whether they
+        are the default ones. Kept until an SDO write, set_default or reset touches the objects."""
         if self._tpdo_plan is None:
             plan = {}
             for p in self.default_pdos.tpdos:
@@ -308,7 +308,7 @@ class CanopenNode:
                     continue
                 count = int(self.od.value(map_index, 0))
                 entries = tuple(int(self.od.value(map_index, s)) for s in range(1, count + 1))
-                plan[p.number] = (int(self.od.value(com_index, 1)), entries == p.entries)
+                plan[p.number] = (int(self.od.value(com_index, 1)), entries, entries == p.entries)
             self._tpdo_plan = plan
         return self._tpdo_plan
 
@@ -326,18 +326,15 @@ class CanopenNode:
         for number, (cob_default, data) in sorted(frames.items()):
             if number not in plan:
                 continue
-            cob, default_mapping = plan[number]
+            cob, entries, default_mapping = plan[number]
             if cob & PDO_COB_ID_INVALID:
                 continue
             if default_mapping and cob & 0x7FF == cob_default:
                 out.append((cob_default, data))
                 continue
             self.store_tpdo_values()
-            map_index = 0x1A00 + number - 1
-            count = int(self.od.value(map_index, 0))
             payload = b""
-            for s in range(1, count + 1):
-                entry = int(self.od.value(map_index, s))
+            for entry in entries:
                 e = self.od.get(entry >> 16, (entry >> 8) & 0xFF)
                 if e is not None:
                     payload += e.data_type.encode(e.value)

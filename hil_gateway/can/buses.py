@@ -128,6 +128,7 @@ class CanBuses:
         self._notifiers: list[can.Notifier] = []
         self._direct: tuple[str, can.BusABC] | None = None
         self._polled: list[tuple[str, can.BusABC, SocketcanBatch | None]] = []
+        self._poll_sockets: list[Any] = []  # the polled wires' sockets when every one is batched (select)
         # SocketCAN wires read in the caller's thread and every send: many frames per system call
         self._batch: dict[tuple[str, str], SocketcanBatch] = {}
         try:
@@ -151,6 +152,7 @@ class CanBuses:
                 self._polled = [
                     (self._name_of_key[key], bus, self._batch.get(key)) for key, bus in self._by_key.items()
                 ]
+                self._poll_sockets = [b.sock for _n, _bus, b in self._polled if b is not None]
             else:
                 for key, bus in self._by_key.items():
                     name = self._name_of_key[key]
@@ -240,7 +242,7 @@ class CanBuses:
     def _poll(self, timeout_s: float | None) -> tuple[str, can.Message] | None:
         """Several wires without threads: poll each in turn until a frame arrives or ``timeout_s``."""
         end = math.inf if timeout_s is None else time.perf_counter() + timeout_s
-        sockets = [b.sock for _n, _bus, b in self._polled if b is not None]
+        sockets = self._poll_sockets
         while True:
             for name, bus, batch in self._polled:
                 try:

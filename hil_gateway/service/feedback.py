@@ -120,7 +120,6 @@ class Feedback:
         self.monitor = monitor if monitor is not None else CanMonitor()
         self.master = master
         self.estimator = estimator
-        self.geoms = geoms
         self._fk = [LegFkSolver(g) for g in geoms]
         self.streams = stream_names()
         t = timeouts
