@@ -1,7 +1,8 @@
 """The robot's physics as the plant emulator (and ``hil-gateway sim``) integrates it.
 
-``PlantPhysics`` advances the model's exact plant step (``hil_gateway.model.dynamics.make_plant_step``,
-eqs 3-8, RK4) at ``dt_s`` (1 ms default, i.e. 1 kHz) with:
+``PlantPhysics`` advances the model's exact plant step (eqs 3-8, RK4; ``hil_gateway.model.plant_step``,
+the same integration as ``dynamics.make_plant_step`` with the parameters as inputs) at ``dt_s`` (1 ms
+default, i.e. 1 kHz) with:
 
 - motor torques as the drives produce them (held over a step),
 - 24 cylinders following their targets at the velocity limit within the stroke limits, optionally
@@ -12,9 +13,10 @@ eqs 3-8, RK4) at ``dt_s`` (1 ms default, i.e. 1 kHz) with:
 - the road grade of the scenario at the robot's arc length (``grade_at``) as a longitudinal load,
 - obstacle contacts against the scenario's obstacles and the largest longitudinal wheel slip (eq 8).
 
-Steps are integrated in chunks up to the next leg / contact update (5 ms): one casadi call per chunk
-(``mapaccum`` of the 1 ms step, the same numbers as single steps). ``advance_steps`` takes a torque per
-step (the drives' slew), ``advance`` holds the last torque.
+Steps are integrated in chunks up to the next leg / contact update (5 ms): one call per chunk of the C
+library every parameter set shares (``mapaccum`` of the 1 ms step, the same numbers as single steps;
+CasADi's virtual machine when ``PhysicsOptions.compiled`` is off or gcc is missing). ``advance_steps``
+takes a torque per step (the drives' slew), ``advance`` holds the last torque.
 
 Collision rule (docs/plant-emulator.md): in path coordinates (s along the path, lateral left +), an
 obstacle is hit when a wheel's footprint overlaps it (a wheel cannot roll over a box), or when the body's
@@ -31,13 +33,16 @@ from typing import Any
 
 import numpy as np
 
-from hil_gateway.model.dynamics import N_X, make_plant_step
+from hil_gateway.model.dynamics import N_X
 from hil_gateway.model.params import RobotParams
+from hil_gateway.model.plant_step import PlantChunks, model_vector
 from hil_gateway.model.stewart import LegFkSolver, LegKinematicsError, LegPose, leg_geometries, leg_ik
 from plant_emulator.cylinder import follow_target
 
 _SIDE = (1.0, 1.0, -1.0, -1.0)  # W1 FL, W2 RL, W3 FR, W4 RR: +1 left
 _FRONT = (1.0, -1.0, 1.0, -1.0)
+MAX_CHUNK_STEPS = 20
+"""Longest chunk of steps one library function integrates (longer chunks take several calls)."""
 
 
 @dataclass(frozen=True)
@@ -50,12 +55,15 @@ class PhysicsOptions:
         contact_check_period_s: how often grade and obstacle contacts are evaluated, s.
         cylinder_time_constant_s: position-loop time constant of the cylinders, s (0: they run at the
             velocity limit to their targets; see :func:`plant_emulator.cylinder.follow_target`).
+        compiled: integrate with the gcc-built step (hil_gateway.model.plant_step; 3.5x faster than
+            CasADi's virtual machine, the same numbers to rounding); False: the virtual machine.
     """
 
     substeps: int = 8
     leg_update_period_s: float = 0.005
     contact_check_period_s: float = 0.005
     cylinder_time_constant_s: float = 0.0
+    compiled: bool = True
 
 
 @dataclass
@@ -117,7 +125,6 @@ class PlantPhysics:
         self.scenario = scenario
         self.dt_s = float(dt_s)
         self.options = options or PhysicsOptions()
-        self._step = make_plant_step(params, scenario.surface, self.dt_s, self.options.substeps)
         x0 = scenario.initial_state if initial_state is None else initial_state
         self.state: np.ndarray = np.asarray(x0, float).copy()
         if self.state.shape != (N_X,) or not np.all(np.isfinite(self.state)):
@@ -129,12 +136,18 @@ class PlantPhysics:
         self.cylinder_positions_m: np.ndarray = self._legs.nominal_elongations.copy()
         self._cyl_target = self.cylinder_positions_m.copy()
         self._legs_dirty = np.zeros(4, bool)
-        self._chunk_fns: dict[int, Any] = {}
         self._good_elong = self.cylinder_positions_m.copy()  # last elongations with a valid leg pose
         self._bound_target: list[np.ndarray | None] = [None] * 4
         self.leg_binds = 0
         self._leg_every = max(1, round(self.options.leg_update_period_s / self.dt_s))
         self._contact_every = max(1, round(self.options.contact_check_period_s / self.dt_s))
+        self._theta = model_vector(params, scenario.surface)
+        self._chunks = PlantChunks(
+            self.dt_s,
+            self.options.substeps,
+            min(self._leg_every, self._contact_every, MAX_CHUNK_STEPS),
+            self.options.compiled,
+        )
         lp = params.leg
         self._stroke = (lp.stroke_min_m, lp.stroke_max_m)
         self._cyl_speed = lp.cylinder_speed_max_mps
@@ -239,13 +252,6 @@ class PlantPhysics:
             self._u = u_all[-1].copy()
         return out
 
-    def _chunk_function(self, m: int) -> Any:
-        f = self._chunk_fns.get(m)
-        if f is None:
-            f = self._step if m == 1 else self._step.mapaccum(m)
-            self._chunk_fns[m] = f
-        return f
-
     def _chunk(self, u: np.ndarray) -> np.ndarray:
         """``len(u)`` steps with p held (at most up to the next leg / contact update); states (m, 10)."""
         m = u.shape[0]
@@ -270,11 +276,7 @@ class PlantPhysics:
                         self._bound_target[i] = None
             self._legs_dirty |= np.any(new != self.cylinder_positions_m, axis=1)
             self.cylinder_positions_m = new
-        if m == 1:
-            xs = np.asarray(self._step(self.state, u[0], self._p)).reshape(1, N_X)
-        else:
-            f = self._chunk_function(m)
-            xs = np.asarray(f(self.state, u.T, np.tile(self._p[:, None], (1, m)))).T
+        xs = self._chunks.run(self.state, u, self._p, self._theta)
         if not np.all(np.isfinite(xs)):
             raise RuntimeError(f"plant integration diverged after t = {self.t_s:.4f} s: state {xs[-1]}")
         vx = np.concatenate([[self.state[3]], xs[:, 3]])

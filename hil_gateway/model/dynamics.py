@@ -46,7 +46,8 @@ _WHEEL_SIGNS = ((1.0, 1.0), (-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0))
 
 
 def _surface(params: RobotParams, surface: str | BurckhardtSurface) -> BurckhardtSurface:
-    return surface if isinstance(surface, BurckhardtSurface) else params.surface(surface)
+    # a surface object is used as it is (also plant_step's symbolic stand-in for one)
+    return params.surface(surface) if isinstance(surface, str) else surface
 
 
 def transmission_resistance(w_radps: Any, params: RobotParams) -> Any:
