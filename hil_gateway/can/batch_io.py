@@ -34,6 +34,7 @@ except ImportError:  # pragma: no cover - python-can without its socketcan modul
     build_can_frame = dissect_can_frame = None
 
 BATCH_FRAMES = 128  # frames one recvmmsg reads at most
+SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux <asm-generic/socket.h>
 CANFD_MTU = 72  # bytes of a struct canfd_frame; a classic struct can_frame is 16
 SO_TIMESTAMPNS = 35
 MSG_DONTWAIT = 0x40
@@ -112,6 +113,18 @@ class SocketcanBatch:
         self.frames_out = 0
 
     # ---- receive ----------------------------------------------------------------------------------
+    def set_receive_buffer(self, size_bytes: int) -> int:
+        """Ask for a socket receive buffer of ``size_bytes`` (SO_RCVBUFFORCE, which needs CAP_NET_ADMIN,
+        else SO_RCVBUF, capped by net.core.rmem_max); the size the kernel set, bytes (it doubles the
+        request for its bookkeeping)."""
+        for opt in (SO_RCVBUFFORCE, socket.SO_RCVBUF):
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, opt, int(size_bytes))
+                break
+            except OSError:
+                continue
+        return int(self.sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+
     @property
     def pending(self) -> int:
         """Frames drained from the socket and not yet taken by ``recv``."""

@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import multiprocessing
 import os
 import socket
 import subprocess
@@ -43,6 +44,7 @@ from hil_gateway.hil.bus_plot import BusRecordLog, write_bus_plots
 from hil_gateway.hil.plant_side import DirectBuses, Fault, PlantReport, PlantSide
 from hil_gateway.hil.report import RunLog, completion_metrics, compute_metrics, write_metrics, write_plots
 from hil_gateway.model.params import load_robot_params
+from hil_gateway.rt import limit_numeric_threads
 from hil_gateway.service.config import ServiceConfig, load_service_config
 from hil_gateway.service.gateway import Gateway
 from hil_gateway.service.record import CycleRecord
@@ -52,6 +54,15 @@ from hil_gateway.service.supervisor import Mode
 from hil_gateway.world.scenario import load_scenario
 
 TRACE_NAME = "can_trace.log"
+TAP_INTERVAL_S = 0.02
+"""How often the SocketCAN trace tap drains its sockets, s (one control period)."""
+TAP_NICE = 10
+"""Nice increment of the trace tap process."""
+TAP_START_TIMEOUT_S = 60.0
+"""How long the trace tap may take to open its buses (and to finish its file at the end), s."""
+TAP_RCVBUF_BYTES = 8 << 20
+"""Receive buffer the trace tap asks for, bytes: frames queue there between drains (the kernel caps it at
+net.core.rmem_max without CAP_NET_ADMIN: about 270 CAN frames, 36 ms of a run's traffic)."""
 
 
 @dataclass
@@ -232,7 +243,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     wall0 = time.monotonic()
     with ExitStack() as stack:
         recorder = None
-        if opts.trace:
+        if opts.trace and opts.bus == "virtual":  # over real buses a process of its own records
             recorder = _recorder(out / TRACE_NAME, can_cfg)
             stack.callback(recorder.stop)
         side: PlantSide | None = None
@@ -288,6 +299,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 )
                 emu_thread.start()
         else:
+            if opts.trace:  # separate processes: a tap socket per wire sees both directions, from the start
+                stack.enter_context(_TapProcess(can_cfg, out / TRACE_NAME))
             gw = service()
             tmp = Path(tempfile.mkdtemp(prefix="hil-demo-"))
             rep_path, ready = tmp / "plant.json", tmp / "ready"
@@ -321,8 +334,6 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             if opts.faults:
                 cmd += ["--faults", json.dumps([asdict(f) for f in opts.faults])]
             proc = start_plant_process(cmd, ready)
-            if recorder is not None:  # separate processes: a tap socket per wire sees both directions
-                stack.enter_context(_Tap(can_cfg, recorder))
         events_log = None
         if opts.trace:  # the accepted obstacle events, for hil-gateway replay-check (docs/traces.md)
             from hil_gateway.traces.obstacle_log import EVENTS_NAME, ObstacleEventLog
@@ -489,50 +500,73 @@ def _cpu_split(
     }
 
 
-class _Tap:
-    """Context manager: one extra bus per physical wire, its frames fed to ``listener`` (the CAN trace).
+class _TapProcess:
+    """Context manager: the CAN trace of a run over real buses, written by a process of its own.
 
-    On SocketCAN each wire is read by one thread in batches (``hil_gateway.can.batch_io``: a wake-up and
-    two system calls per burst of frames, not per frame, which matters in User-Mode Linux); elsewhere by
-    a python-can Notifier."""
+    The process (``_tap_main``, started with multiprocessing's "spawn") opens one extra bus per physical
+    wire, so it sees both directions, and writes every frame with ``gateway_trace_recorder``; it runs at
+    nice TAP_NICE, so on a shared CPU it takes only what the gateway and the plant leave. On SocketCAN
+    it wakes every TAP_INTERVAL_S and drains what its sockets queued (``hil_gateway.can.batch_io``) into
+    receive buffers enlarged to TAP_RCVBUF_BYTES. (A thread of the gateway's process, as before, cost a
+    thread switch and a GIL hand-over per burst of frames: 7 ms of the gateway's CPU a period and one
+    cycle in nine late in User-Mode Linux.) Entering waits until the sockets are open."""
 
-    def __init__(self, can_cfg: Any, listener: Any) -> None:
-        self._buses: list[can.BusABC] = []
-        self._notifiers: list[can.Notifier] = []
-        self._threads: list[threading.Thread] = []
-        self._stop = threading.Event()
-        for (interface, channel), _names in can_cfg.physical_buses().items():
-            bus = can.Bus(interface=interface, channel=channel)
-            self._buses.append(bus)
-            batch = batch_io_for(bus)
-            if batch is None:
-                self._notifiers.append(can.Notifier(bus, [listener], timeout=0.05))
-                continue
-            t = threading.Thread(
-                target=self._read, args=(batch, listener), daemon=True, name=f"tap-{channel}"
-            )
-            t.start()
-            self._threads.append(t)
+    def __init__(self, can_cfg: Any, path: Path) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._ready, self._stop = ctx.Event(), ctx.Event()
+        self._proc = ctx.Process(
+            target=_tap_main, args=(can_cfg, str(path), self._ready, self._stop), name="hil-trace-tap"
+        )
 
-    def _read(self, batch: SocketcanBatch, listener: Any) -> None:
-        while not self._stop.is_set():
-            try:
-                msg = batch.recv(0.05)
-            except can.CanError:
-                time.sleep(0.01)
-                continue
-            while msg is not None:
-                listener.on_message_received(msg)
-                msg = batch.recv(0.0) if batch.pending else None
-
-    def __enter__(self) -> _Tap:
+    def __enter__(self) -> _TapProcess:
+        self._proc.start()
+        if not self._ready.wait(TAP_START_TIMEOUT_S):
+            self._proc.terminate()
+            raise RuntimeError(f"the CAN trace tap did not start within {TAP_START_TIMEOUT_S:.0f} s")
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
-        for t in self._threads:
-            t.join(timeout=1.0)
-        for n in self._notifiers:
+        self._proc.join(TAP_START_TIMEOUT_S)
+        if self._proc.is_alive():
+            self._proc.terminate()
+
+
+def _tap_main(can_cfg: Any, path: str, ready: Any, stop: Any) -> None:
+    """The trace tap process (see ``_TapProcess``)."""
+    limit_numeric_threads()
+    try:
+        os.nice(TAP_NICE)
+    except OSError:
+        pass
+    recorder = _recorder(Path(path), can_cfg)
+    buses, notifiers, batches = [], [], []
+    try:
+        for (interface, channel), _names in can_cfg.physical_buses().items():
+            bus = can.Bus(interface=interface, channel=channel)
+            buses.append(bus)
+            batch = batch_io_for(bus)
+            if batch is None:
+                notifiers.append(can.Notifier(bus, [recorder], timeout=0.05))
+            else:
+                batch.set_receive_buffer(TAP_RCVBUF_BYTES)
+                batches.append(batch)
+        ready.set()
+        while not stop.wait(TAP_INTERVAL_S):
+            _drain(batches, recorder)
+        _drain(batches, recorder)  # what the sockets queued before the stop
+    finally:
+        for n in notifiers:
             n.stop()
-        for b in self._buses:
+        for b in buses:
             b.shutdown()
+        recorder.stop()
+
+
+def _drain(batches: list[SocketcanBatch], listener: Any) -> None:
+    for batch in batches:
+        try:
+            while (msg := batch.recv(0.0)) is not None:
+                listener.on_message_received(msg)
+        except can.CanError:  # the interface went down: the next wake-up tries again
+            continue
