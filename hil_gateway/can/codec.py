@@ -46,6 +46,20 @@ MODES = {0: "init", 1: "ready", 2: "running", 3: "degraded", 4: "stopped", 5: "f
 BEHAVIOURS = {0: "track", 1: "widen", 2: "raise", 3: "restore", 4: "bypass", 5: "hold", 255: "other"}
 COG_REFERENCES = {0: "true", 1: "magnetic", 2: "error", 3: "null"}
 _tpdo2_id = partial(tpdo_id, pdo=2)
+# (COB-ID of a node, DBC message suffix, frame kind) of the frames each node sends or receives: its PDOs,
+# then the CiA 301 frames every node has (EMCY, heartbeat, SDO both ways)
+_DRIVE_PDO_FRAMES = (
+    (rpdo_id, "RPDO1", "drive_command"),
+    (tpdo_id, "TPDO1", "drive_status"),
+    (_tpdo2_id, "TPDO2", "drive_motion"),
+)
+_CYL_PDO_FRAMES = ((rpdo_id, "RPDO1", "cylinder_command"), (tpdo_id, "TPDO1", "cylinder_status"))
+_NODE_FRAMES = (
+    (emcy_id, "EMCY", "emcy"),
+    (heartbeat_id, "HEARTBEAT", "heartbeat"),
+    (sdo_rx_id, "SDO_RX", "sdo_request"),
+    (sdo_tx_id, "SDO_TX", "sdo_response"),
+)
 # frame kind -> (DBC template, COB-ID of a node, word signal, value signal) of the word + value PDOs
 _WORD_PDOS: dict[str, tuple[str, Callable[[int], int], str, str]] = {
     "drive_command": ("DRIVE1_RPDO1", rpdo_id, "Controlword", "TargetTorque"),
@@ -332,37 +346,21 @@ class Codec:
                 self._lay["GATEWAY_STATUS"].message, "GATEWAY_STATUS", "gateway_status", "gateway", None, ()
             ),
         )
-        drive_frames = (
-            (rpdo_id, "RPDO1", "drive_command"),
-            (tpdo_id, "TPDO1", "drive_status"),
-            (_tpdo2_id, "TPDO2", "drive_motion"),
-            (emcy_id, "EMCY", "emcy"),
-            (heartbeat_id, "HEARTBEAT", "heartbeat"),
-            (sdo_rx_id, "SDO_RX", "sdo_request"),
-            (sdo_tx_id, "SDO_TX", "sdo_response"),
-        )
-        for i, node in enumerate(cfg.drives.nodes, start=1):
-            for cob_of, suffix, kind in drive_frames:
-                tpl = self._lay[f"DRIVE1_{suffix}"].message
-                add(
-                    cfg.drives.bus,
-                    cob_of(node),
-                    _Route(tpl, f"DRIVE{i}_{suffix}", kind, f"drive{i}", node, (i,)),
-                )
-        cyl_frames = (
-            (rpdo_id, "RPDO1", "cylinder_command"),
-            (tpdo_id, "TPDO1", "cylinder_status"),
-            (emcy_id, "EMCY", "emcy"),
-            (heartbeat_id, "HEARTBEAT", "heartbeat"),
-            (sdo_rx_id, "SDO_RX", "sdo_request"),
-            (sdo_tx_id, "SDO_TX", "sdo_response"),
-        )
-        for li, leg in enumerate(cfg.cylinders.nodes, start=1):
-            for ci, node in enumerate(leg, start=1):
-                for cob_of, suffix, kind in cyl_frames:
-                    tpl = self._lay[f"LEG1_CYL1_{suffix}"].message
-                    route = _Route(tpl, f"LEG{li}_CYL{ci}_{suffix}", kind, f"leg{li}.cyl{ci}", node, (li, ci))
-                    add(cfg.cylinders.bus, cob_of(node), route)
+        # (bus, node id, DBC template prefix, frame prefix, device, index, PDO frames) of every node
+        nodes = [
+            (cfg.drives.bus, node, "DRIVE1", f"DRIVE{i}", f"drive{i}", (i,), _DRIVE_PDO_FRAMES)
+            for i, node in enumerate(cfg.drives.nodes, start=1)
+        ]
+        cyl = cfg.cylinders
+        nodes += [
+            (cyl.bus, node, "LEG1_CYL1", f"LEG{li}_CYL{ci}", f"leg{li}.cyl{ci}", (li, ci), _CYL_PDO_FRAMES)
+            for li, leg in enumerate(cyl.nodes, start=1)
+            for ci, node in enumerate(leg, start=1)
+        ]
+        for bus, node, template, name, device, index, pdos in nodes:
+            for cob_of, suffix, kind in pdos + _NODE_FRAMES:
+                tpl = self._lay[f"{template}_{suffix}"].message
+                add(bus, cob_of(node), _Route(tpl, f"{name}_{suffix}", kind, device, node, index))
         for alias in cfg.aliases(cfg.ins.bus):
             self._ext[alias].update(
                 {
