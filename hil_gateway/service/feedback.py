@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -167,16 +167,6 @@ class Feedback:
             motion=motion,
             bus_causes=self.monitor.causes(now_s),
         )
-
-    @property
-    def emcy(self) -> deque:
-        """(cycle clock s, device, error code) of the newest EMCY frames (can_monitor.EMCY_KEPT)."""
-        return self.monitor.emcy
-
-    @property
-    def emcy_counts(self) -> Counter:
-        """(device, error code) -> EMCY frames received."""
-        return self.monitor.emcy_counts
 
     # ---- per cycle --------------------------------------------------------------------------------
     def start_period(self, now_s: float) -> None:

@@ -389,7 +389,7 @@ def test_emcy_frames_are_counted_per_node_and_code_without_a_stop_by_default(rig
     emcy = gw.status()["can_monitor"]["emcy"]
     assert emcy["frames"] == 3 and emcy["resets"] == 1 and emcy["by_node"] == {"drive4": 3}
     assert emcy["latest"][-1][1:] == ["drive4", "0x0000"]
-    assert gw.feedback.emcy_counts[("drive4", 0x4310)] == 3
+    assert gw.feedback.monitor.emcy_counts[("drive4", 0x4310)] == 3
 
 
 def test_a_failure_applying_one_frame_is_counted_and_the_loop_goes_on(rig):
