@@ -48,6 +48,7 @@ from hil_gateway.service.gateway import Gateway
 from hil_gateway.service.record import CycleRecord
 from hil_gateway.service.runner import make_scheduler, open_service, run_loop
 from hil_gateway.service.scheduler import CycleTick
+from hil_gateway.service.status import frame_errors
 from hil_gateway.service.supervisor import Mode
 from hil_gateway.world.scenario import load_scenario
 
@@ -413,7 +414,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         extra = {
             "deadline_misses": int(sched.deadline_misses),
             "skipped_periods": int(sched.skipped_periods),
-            "frame_errors": gw.frame_errors(),
+            "frame_errors": frame_errors(gw),
             "frame_errors_by_reason": dict(gw.codec.errors),
             "collisions": int(plant_report.collisions),
             "safe_stops": int(gw.supervisor.safe_stops),

@@ -41,7 +41,7 @@ from hil_gateway.service.intake import ZenohIntake, default_perception_clock, pe
 from hil_gateway.service.mission import Controller, MissionClock, ShutdownRamp, stop_torque
 from hil_gateway.service.record import CycleHook, CycleRecord, CycleState
 from hil_gateway.service.scheduler import CycleTick
-from hil_gateway.service.status import gateway_status, handling_errors, status_mode
+from hil_gateway.service.status import gateway_status, status_mode
 from hil_gateway.service.supervisor import Mode, Supervisor
 
 
@@ -244,11 +244,3 @@ class Gateway:
     def disabled(self) -> bool:
         """After shutdown: every node left OPERATION ENABLED."""
         return not self.master.want_enabled and self.master.all_disabled
-
-    def handling_errors(self) -> dict[str, int]:
-        """Failures counted and survived, per reason (service.status.handling_errors)."""
-        return handling_errors(self)
-
-    def frame_errors(self) -> int:
-        """Total frames the codec dropped, plus encoder refusals."""
-        return int(sum(self.codec.errors.values()) + self.commands.errors["encode"])

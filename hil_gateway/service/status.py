@@ -106,6 +106,11 @@ def handling_errors(gw: Any) -> dict[str, int]:
     return {k: int(v) for part in parts for k, v in part.items()}
 
 
+def frame_errors(gw: Any) -> int:
+    """A ``Gateway``'s total frames the codec dropped, plus encoder refusals."""
+    return int(sum(gw.codec.errors.values()) + gw.commands.errors["encode"])
+
+
 def gateway_status(gw: Any) -> dict:
     """``status_message`` of a ``service.gateway.Gateway``'s parts (its clock, mission, intake, ...)."""
     return status_message(
@@ -123,5 +128,5 @@ def gateway_status(gw: Any) -> dict:
         can_monitor=gw.feedback.monitor.summary(),
         inbox_drops=gw.intake.inbox_drops(),
         commands=gw.intake.command_log.summary(),
-        handling_errors=gw.handling_errors(),
+        handling_errors=handling_errors(gw),
     )

@@ -9,6 +9,8 @@ from collections import Counter
 import can
 from test_service_gateway import _rig  # tests/unit is on sys.path (no __init__.py)
 
+from hil_gateway.service.status import handling_errors
+
 N_FRAMES = 1_000_000
 
 
@@ -55,7 +57,7 @@ def test_a_million_fuzzed_frames_never_escape_the_frame_path() -> None:
         errors = Counter({**gw.codec.errors})
         print(
             f"{N_FRAMES} fuzzed frames: {used} taken as feedback, codec counts {dict(errors)}, "
-            f"handling errors {gw.handling_errors()}"
+            f"handling errors {handling_errors(gw)}"
         )
         assert not escaped, escaped[:5]
         assert sum(errors.values()) > N_FRAMES // 2  # most of the garbage was recognised and counted

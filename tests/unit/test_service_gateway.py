@@ -26,6 +26,7 @@ from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.gateway import Gateway
 from hil_gateway.service.record import AcceptedObstacle
 from hil_gateway.service.scheduler import CycleTick, LockstepScheduler
+from hil_gateway.service.status import frame_errors, handling_errors
 from hil_gateway.service.supervisor import Mode
 from hil_gateway.world.geodesy import EnuOrigin, enu_to_geodetic
 from hil_gateway.world.obstacles import ObstacleEvent
@@ -186,7 +187,7 @@ def test_start_up_enables_every_node_then_runs_the_controller(rig):
     assert t0 == 0.0 and x0.shape == (10,)
     np.testing.assert_allclose(x0[:3], plant.pose, atol=1e-3)  # INS -> local frame round trip
     assert all(plant.torque[w] == pytest.approx(2.0, abs=0.01) for w in range(1, 5))
-    assert gw.frame_errors() == 0
+    assert frame_errors(gw) == 0
 
 
 def test_ins_stops_safe_stop_then_resume_only_when_told(rig):
@@ -403,7 +404,7 @@ def test_a_failure_applying_one_frame_is_counted_and_the_loop_goes_on(rig):
     modes = _run(gw, sched, 8)
     # one INSPVACMP per cycle; once the INS is no longer awaited the last one may be read a cycle later
     failed = gw.feedback.errors["apply:ins_pva"]
-    assert failed >= 7 and gw.handling_errors()["apply:ins_pva"] == failed
+    assert failed >= 7 and handling_errors(gw)["apply:ins_pva"] == failed
     assert Mode.SAFE_STOP in modes and "stale:ins" in gw.supervisor.stop_reasons  # the INS counts as lost
 
 
