@@ -32,11 +32,11 @@ from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.mpc import (
     _WHEEL_SIGNS,
     OUT_IDX,
+    NlpSolution,
     PredictionModel,
-    SolveResult,
     StageData,
+    WarmStartedNlp,
     block_index,
-    solve_nlp,
     weights,
 )
 from hil_gateway.control.nlp_codegen import compiled_nlpsol
@@ -57,12 +57,14 @@ FATROP_WARM_OPTS: dict = {"mu_init": 1e-6, "bound_push": 1e-6}
 """FATROP options of a warm-started solve (the previous cycle's primal and dual solution, shifted)."""
 
 
-class FatropSolver:
+class FatropSolver(WarmStartedNlp):
     """The problem of ``IpoptSolver`` in stage-wise form, solved to convergence by FATROP (baseline).
 
     Same interface as ``IpoptSolver``: ``reset()``, ``solve(data, Ubar, Xbar, iterations)`` (never raises
     on numerical trouble). Warm start: the primal guess (Ubar, Xbar) as given by the controller.
     """
+
+    label = "fatrop"
 
     def __init__(self, model: PredictionModel, cfg: ControllerConfig):
         self.model = model
@@ -146,7 +148,6 @@ class FatropSolver:
         self.nlp, self.build = compiled_nlpsol(name, "fatrop", nlp, opts, model.compile)
         warm = {**opts, "fatrop": {**opts["fatrop"], **FATROP_WARM_OPTS}}
         self.nlp_warm, _ = compiled_nlpsol(name, "fatrop", nlp, warm, model.compile)
-        self._lam: tuple[np.ndarray, np.ndarray] | None = None
         # one-stage shift of the multipliers: new row/variable i takes the old one at shift[i]
         gshift = np.arange(n_rows)
         for (kind, k), r0 in rows.items():
@@ -166,10 +167,6 @@ class FatropSolver:
             lbw[o : o + N_U] = cfg.u_min_nm
             ubw[o : o + N_U] = cfg.u_max_nm
         self.lbw, self.ubw = lbw, ubw
-
-    def reset(self) -> None:
-        """Forget the multipliers of the previous solution (the next solve starts cold)."""
-        self._lam = None
 
     def _params(self, data: StageData, Ubar: np.ndarray) -> np.ndarray:
         """The parameter vector: x0, u_prev, per-stage parameters (N_STAGE_P, N) and the slip band."""
@@ -214,21 +211,13 @@ class FatropSolver:
                 w[o + NS + N_U : o + NS + NW] = X0[k + 1]
         return w
 
-    def solve(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, iterations: int = 1) -> SolveResult:
-        """Solve to convergence from the guess; never raises on numerical trouble."""
-        del iterations
-        cfg = self.cfg
-        nc = cfg.nc_steps
-        pvec = self._params(data, Ubar)
-        w0 = self._guess(data, Ubar, Xbar)
-        if not (np.all(np.isfinite(pvec)) and np.all(np.isfinite(w0))):
-            return SolveResult(Ubar, Xbar, False, "non-finite problem data")
-        lam, self._lam = self._lam, None
-        sol = solve_nlp(self.nlp, self.nlp_warm, lam, w0, pvec, self.lbw, self.ubw)
-        if sol.w is None:
-            return SolveResult(Ubar, Xbar, False, f"fatrop{sol.error}", sol.iterations)
-        lx, lg = sol.duals
-        self._lam = (lx[self._xshift], lg[self._gshift])
+    def _problem(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self._params(data, Ubar), self._guess(data, Ubar, Xbar)
+
+    def _shift_duals(self, lam_x: np.ndarray, lam_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return lam_x[self._xshift], lam_g[self._gshift]
+
+    def _solution(self, sol: NlpSolution) -> tuple[np.ndarray, np.ndarray, dict]:
         X = np.stack([sol.w[o : o + N_X] for o in self.s_off])
-        U = np.stack([sol.w[o + NS : o + NS + N_U] for o in self.s_off[:nc]])
-        return SolveResult(U, X, True, sol.status, sol.iterations, {"cost": sol.cost})
+        U = np.stack([sol.w[o + NS : o + NS + N_U] for o in self.s_off[: self.cfg.nc_steps]])
+        return U, X, {"cost": sol.cost}

@@ -855,8 +855,54 @@ IPOPT_WARM_OPTS = {
 iterations per cycle on the bench's trajectory instead of 5.0 (No.1), same tolerance."""
 
 
-class IpoptSolver:
+class WarmStartedNlp:
+    """An NLP baseline (IPOPT, FATROP) solved to convergence from the controller's guess, warm-started
+    with the previous solution's multipliers shifted by one stage. A subclass builds ``nlp`` (cold),
+    ``nlp_warm``, the bounds ``lbw``, ``ubw`` and gives ``_problem``, ``_shift_duals`` and ``_solution``."""
+
+    label = "nlp"
+    """Prefix of a failed solve's status."""
+    nlp: Any
+    nlp_warm: Any
+    lbw: np.ndarray
+    ubw: np.ndarray
+    _lam: tuple[np.ndarray, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        """Forget the multipliers of the previous solution (the next solve starts cold)."""
+        self._lam = None
+
+    def solve(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, iterations: int = 1) -> SolveResult:
+        """Solve to convergence from the guess; never raises on numerical trouble."""
+        del iterations
+        pvec, w0 = self._problem(data, Ubar, Xbar)
+        if not (np.all(np.isfinite(pvec)) and np.all(np.isfinite(w0))):
+            return SolveResult(Ubar, Xbar, False, "non-finite problem data")
+        lam, self._lam = self._lam, None
+        sol = solve_nlp(self.nlp, self.nlp_warm, lam, w0, pvec, self.lbw, self.ubw)
+        if sol.w is None:
+            return SolveResult(Ubar, Xbar, False, f"{self.label}{sol.error}", sol.iterations)
+        self._lam = self._shift_duals(*sol.duals)
+        U, X, info = self._solution(sol)
+        return SolveResult(U, X, True, sol.status, sol.iterations, info)
+
+    def _problem(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(parameter vector, initial decision vector) of this solve."""
+        raise NotImplementedError
+
+    def _shift_duals(self, lam_x: np.ndarray, lam_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The multipliers shifted by one stage, as the controller shifts U and X for the next cycle."""
+        raise NotImplementedError
+
+    def _solution(self, sol: NlpSolution) -> tuple[np.ndarray, np.ndarray, dict]:
+        """(U (Nc, 4), X (N+1, 10), info) of a solved NLP."""
+        raise NotImplementedError
+
+
+class IpoptSolver(WarmStartedNlp):
     """The same problem as a multiple-shooting NLP solved to convergence by IPOPT (baseline)."""
+
+    label = "ipopt"
 
     def __init__(self, model: PredictionModel, cfg: ControllerConfig):
         self.model = model
@@ -921,19 +967,13 @@ class IpoptSolver:
         name = f"hil_ipopt_{N}_{nc}_{cfg.ipopt_hessian[:5]}"
         self.nlp, self.build = compiled_nlpsol(name, "ipopt", nlp, opts, model.compile)
         self.nlp_warm, _ = compiled_nlpsol(name, "ipopt", nlp, {**opts, **IPOPT_WARM_OPTS}, model.compile)
-        self._lam: tuple[np.ndarray, np.ndarray] | None = None
         self.q, self.s, self.r = q, s, r
         self.idx = idx
         self.nx_vars = N_X * (N + 1)
         self.lbw = np.concatenate([np.full(self.nx_vars, -np.inf), np.full(N_U * nc, cfg.u_min_nm)])
         self.ubw = np.concatenate([np.full(self.nx_vars, np.inf), np.full(N_U * nc, cfg.u_max_nm)])
 
-    def reset(self) -> None:
-        """Forget the multipliers of the previous solution (the next solve starts cold)."""
-        self._lam = None
-
     def _shift_duals(self, lam_x: np.ndarray, lam_g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The multipliers shifted by one stage, as the controller shifts U and X for the next cycle."""
         N, nc = self.cfg.np_steps, self.cfg.nc_steps
         gx = lam_g[N_X:].reshape(N, N_X)
         ux = lam_x[self.nx_vars :].reshape(nc, N_U)
@@ -942,9 +982,7 @@ class IpoptSolver:
             np.concatenate([lam_g[:N_X], gx[1:].reshape(-1), gx[-1]]),
         )
 
-    def solve(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, iterations: int = 1) -> SolveResult:
-        """Solve to convergence from the guess; never raises on numerical trouble."""
-        del iterations
+    def _problem(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.cfg
         N, nc, ne = cfg.np_steps, cfg.nc_steps, data.n_eff
         wq = np.zeros((3, N + 1))
@@ -977,17 +1015,13 @@ class IpoptSolver:
         )
         X0 = Xbar.copy()
         X0[0] = data.x0
-        w0 = np.concatenate([X0.reshape(-1), Ubar.reshape(-1)])
-        if not (np.all(np.isfinite(pvec)) and np.all(np.isfinite(w0))):
-            return SolveResult(Ubar, Xbar, False, "non-finite problem data")
-        lam, self._lam = self._lam, None
-        sol = solve_nlp(self.nlp, self.nlp_warm, lam, w0, pvec, self.lbw, self.ubw)
-        if sol.w is None:
-            return SolveResult(Ubar, Xbar, False, f"ipopt{sol.error}", sol.iterations)
-        self._lam = self._shift_duals(*sol.duals)
+        return pvec, np.concatenate([X0.reshape(-1), Ubar.reshape(-1)])
+
+    def _solution(self, sol: NlpSolution) -> tuple[np.ndarray, np.ndarray, dict]:
+        N, nc = self.cfg.np_steps, self.cfg.nc_steps
         X = sol.w[: self.nx_vars].reshape(N + 1, N_X)
         U = sol.w[self.nx_vars :].reshape(nc, N_U)
-        return SolveResult(U, X, True, sol.status, sol.iterations)
+        return U, X, {}
 
 
 @dataclass
