@@ -347,6 +347,24 @@ class PlantPhysics:
         obstacles = getattr(self.scenario, "obstacles", None) or []
         if not obstacles:
             return
+        # broad phase: a part's extent along the path lies within `reach` of the body centre (its centre's
+        # distance plus its half-diagonal), so an obstacle beyond it is clear (a passage ended) for sure
+        prm = self.params
+        wheels = self._wheel_positions()
+        body_width = prm.track_nominal_m - prm.wheel_width_m
+        reach = max(
+            max(math.hypot(bx, by) for bx, by in wheels)
+            + math.hypot(prm.wheel_radius_m, 0.5 * prm.wheel_width_m),
+            math.hypot(0.5 * prm.length_m, 0.5 * body_width),
+        )
+        near = []
+        for ob in obstacles:
+            if ob.s_m < self.s_m + reach and ob.s_m + ob.length_m > self.s_m - reach:
+                near.append(ob)
+            else:
+                self._in_contact.discard(ob.id)
+        if not near:
+            return
         path_psi = self.scenario.path.pose_at(self.s_m)[2]
         rel = float(self.state[2]) - path_psi
         c, s = math.cos(rel), math.sin(rel)
@@ -361,9 +379,8 @@ class PlantPhysics:
             hn = half_len * sa_ + half_wid * ca_
             return cs - hs, cs + hs, cn - hn, cn + hn
 
-        prm = self.params
         parts: list[tuple[str, tuple[float, ...], bool]] = []
-        for i, (bx, by) in enumerate(self._wheel_positions()):
+        for i, (bx, by) in enumerate(wheels):
             ws, wn = to_path(bx, by)
             parts.append(
                 (
@@ -373,12 +390,11 @@ class PlantPhysics:
                 )
             )
         bs, bn = to_path(0.0, 0.0)
-        body_width = prm.track_nominal_m - prm.wheel_width_m
         parts.append(("body", box(bs, bn, 0.5 * prm.length_m, 0.5 * body_width, rel), False))
         clearance = self.clearance_m
         s_lo = min(b[0] for _, b, _ in parts)
         s_hi = max(b[1] for _, b, _ in parts)
-        for ob in obstacles:
+        for ob in near:
             o = (
                 ob.s_m,
                 ob.s_m + ob.length_m,

@@ -136,6 +136,25 @@ def test_tall_post_hits_the_body_unless_raised(test4):
     assert clear.collisions == 0
 
 
+def test_a_passage_ends_when_the_robot_is_clear_and_the_next_one_counts_again(test4):
+    """The contact check's broad phase (obstacles beyond the robot's reach along the path are clear)
+    ends a passage as the exact check does: in contact, far away, back in contact: two collisions."""
+    box = next(ob for ob in test4.obstacles if ob.id == "box1")
+    ph = PlantPhysics(PARAMS, test4, initial_state=at_path(test4, 1.0))
+
+    def teleport(s_m: float) -> None:
+        ph.state = at_path(test4, s_m, 0.0)
+        ph.s_m, ph.lateral_m = ph._project()
+        ph._check_contacts()
+
+    front_wheel_on_box = box.s_m + 0.5 * box.length_m - 0.5 * PARAMS.wheelbase_m
+    hit, far = front_wheel_on_box, front_wheel_on_box + 8.0
+    for s_m, expected in ((hit, 1), (hit + 0.05, 1), (far, 1), (hit, 2), (1.0, 2)):
+        teleport(s_m)
+        assert ph.collisions == expected, s_m
+    assert [c.obstacle_id for c in ph.contacts] == ["box1", "box1"]
+
+
 def test_bad_inputs_are_rejected(test4):
     ph = PlantPhysics(PARAMS, test4)
     with pytest.raises(ValueError, match="motor torque"):
