@@ -52,6 +52,11 @@ class ServiceConfig:
         clock: "realtime" (absolute deadlines on time.monotonic) or "lockstep" (wait for the plant's answer
             to each SYNC; for the emulator only).
         lockstep_wait_s: in lockstep, the longest wall time to wait for a cycle's feedback frames, s.
+        feedback_coalesce_s: realtime: when a cycle's feedback has begun to arrive and more is expected,
+            wait this long before the next read instead of waking for each frame, s (0: wake per frame).
+            The rest of the burst queues meanwhile and is read in one go: fewer wake-ups and context
+            switches per period (on a bus at 1 Mbit/s the 74 frames of a period take about 8 ms to
+            arrive), for at most this much added feedback-to-command latency.
         timeouts: per-stream staleness limits.
         supervisor: start-up timeout and resume window.
         perception: acceptance and hold time of obstacle events.
@@ -90,6 +95,7 @@ class ServiceConfig:
     scenario: str = "test1"
     clock: str = "realtime"
     lockstep_wait_s: float = 0.5
+    feedback_coalesce_s: float = 0.001
     timeouts: StreamTimeouts = field(default_factory=StreamTimeouts)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
@@ -118,6 +124,7 @@ class ServiceConfig:
         c.check_choice("perception_required", self.perception_required, PERCEPTION_REQUIRED)
         for name in ("lockstep_wait_s", "shutdown_brake_max_s", "status_period_s"):
             c.check_number(name, getattr(self, name), gt=0.0)
+        c.check_number("feedback_coalesce_s", self.feedback_coalesce_s, ge=0.0, le=0.01)
         for name in ("brake_gain_nm_per_radps", "brake_torque_max_nm"):
             c.check_number(name, getattr(self, name), ge=0.0)
         c = Checks("service.timeouts", error=ServiceConfigError)

@@ -180,19 +180,40 @@ class Feedback:
         while (item := buses.recv(timeout_s=0.0)) is not None:
             self.apply(*item, now_s)
 
-    def collect(self, buses: BusSet, state: CycleState, now_s: float, lockstep: bool, wait_s: float) -> None:
+    def collect(
+        self,
+        buses: BusSet,
+        state: CycleState,
+        now_s: float,
+        lockstep: bool,
+        wait_s: float,
+        coalesce_s: float = 0.0,
+    ) -> None:
         """Read frames until every expected stream answered this SYNC or ``wait_s`` passed.
 
         Expected: the streams that answered the previous SYNC (INS only in lockstep at the control rate).
         Lockstep start-up (nothing expected yet): read until the bus has been quiet for QUIET_S.
+        ``coalesce_s`` (> 0): once frames of this SYNC have come and more are expected, sleep that long
+        before reading on, so the rest of the burst is read with one wake-up (ServiceConfig
+        ``feedback_coalesce_s``); the arrival time of what came meanwhile is taken as the sleep's start.
         """
         self.rx_this_cycle = set()
         arrival = time.perf_counter()  # when the burst being read arrived (frames already waiting: now)
         end = arrival + wait_s
+        fresh = False  # frames came since the last wait: the rest of their burst may still be on its way
         while True:
             # frames already received go first, without reading the clock (a system call in User-Mode
             # Linux, ~17 us): the clock is read once per burst, when the wait for it ends
             item = buses.recv(timeout_s=0.0)
+            if item is None and fresh and coalesce_s > 0.0:  # once per burst
+                fresh = False
+                t_sleep = time.perf_counter()
+                remaining = end - t_sleep
+                if self.expected - self.rx_this_cycle and remaining > 0:
+                    time.sleep(min(coalesce_s, remaining))
+                    item = buses.recv(timeout_s=0.0)
+                    if item is not None:
+                        arrival = t_sleep
             if item is None:
                 remaining = end - time.perf_counter()
                 need = self.expected - self.rx_this_cycle
@@ -209,6 +230,7 @@ class Feedback:
                     break
                 arrival = time.perf_counter()
             state.frames += 1
+            fresh = True
             if self.apply(*item, now_s):
                 state.last_feedback_wall_s = arrival
         self.expected = {s for s in self.rx_this_cycle if s != "ins" or (self.ins_every_cycle and lockstep)}

@@ -123,7 +123,8 @@ class Gateway:
         """Read the frames answering the SYNC (service.feedback.Feedback.collect; wait limit: lockstep
         ``lockstep_wait_s``, realtime half a period)."""
         wait_s = self.cfg.lockstep_wait_s if self.lockstep else 0.5 * self.period_s
-        self.feedback.collect(self.buses, state, self.now_s, self.lockstep, wait_s)
+        coalesce_s = 0.0 if self.lockstep else self.cfg.feedback_coalesce_s
+        self.feedback.collect(self.buses, state, self.now_s, self.lockstep, wait_s, coalesce_s)
 
     def apply_frame(self, bus_name: str, msg: can.Message) -> bool:
         """Decode one frame and feed it to the master / estimator; True if it was feedback we use."""
