@@ -52,8 +52,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-trace",
         action="store_true",
-        help="skip the CAN trace and the obstacle-event log (the input of replay-check): over SocketCAN the "
-        "trace tap reads every frame in the gateway's process, about 1 ms a period in User-Mode Linux",
+        help="skip the CAN trace and the obstacle-event log (the input of replay-check): over SocketCAN a "
+        "low-priority process of its own reads and writes every frame, CPU the gateway and plant share in "
+        "User-Mode Linux",
     )
     parser.add_argument(
         "--no-telemetry",

@@ -509,8 +509,8 @@ class _TapProcess:
     nice TAP_NICE, so on a shared CPU it takes only what the gateway and the plant leave. On SocketCAN
     it wakes every TAP_INTERVAL_S and drains what its sockets queued (``hil_gateway.can.batch_io``) into
     receive buffers enlarged to TAP_RCVBUF_BYTES. (A thread of the gateway's process, as before, cost a
-    thread switch and a GIL hand-over per burst of frames: 7 ms of the gateway's CPU a period and one
-    cycle in nine late in User-Mode Linux.) Entering waits until the sockets are open."""
+    thread switch and a GIL hand-over per burst of frames: in one User-Mode Linux run 7 ms of the
+    gateway's CPU a period, one cycle in nine late.) Entering waits until the sockets are open."""
 
     def __init__(self, can_cfg: Any, path: Path) -> None:
         ctx = multiprocessing.get_context("spawn")
@@ -521,9 +521,15 @@ class _TapProcess:
 
     def __enter__(self) -> _TapProcess:
         self._proc.start()
-        if not self._ready.wait(TAP_START_TIMEOUT_S):
-            self._proc.terminate()
-            raise RuntimeError(f"the CAN trace tap did not start within {TAP_START_TIMEOUT_S:.0f} s")
+        t_end = time.monotonic() + TAP_START_TIMEOUT_S
+        while not self._ready.wait(0.2):
+            if not self._proc.is_alive():
+                raise RuntimeError(
+                    f"the CAN trace tap exited (code {self._proc.exitcode}) before opening its buses"
+                )
+            if time.monotonic() > t_end:
+                self._proc.terminate()
+                raise RuntimeError(f"the CAN trace tap did not start within {TAP_START_TIMEOUT_S:.0f} s")
         return self
 
     def __exit__(self, *exc: object) -> None:
