@@ -77,20 +77,30 @@ def compile_function(fn: ca.Function, enabled: bool = True) -> tuple[ca.Function
 
     ``how`` is "compiled", "cached" or the reason the plain function is used (``build_library``).
     """
+    (out,), how = compile_functions((fn,), fn.name(), enabled)
+    return out, how
+
+
+def compile_functions(
+    fns: tuple[ca.Function, ...], stem: str, enabled: bool = True
+) -> tuple[tuple[ca.Function, ...], str]:
+    """(functions, how): ``fns`` C-generated into one library (one gcc build, named ``stem`` and the
+    source's hash) and loaded from it, or ``fns`` themselves; ``how`` as for ``compile_function``."""
     if not enabled:
-        return fn, "disabled"
+        return fns, "disabled"
     with tempfile.TemporaryDirectory() as tmp:
-        cname = f"{fn.name()}.c"
+        cname = f"{stem}.c"
         cg = ca.CodeGenerator(cname, {"with_header": False})
-        cg.add(fn)
+        for fn in fns:
+            cg.add(fn)
         cg.generate(tmp + os.sep)
-        lib, how = build_library(Path(tmp, cname), fn.name())
+        lib, how = build_library(Path(tmp, cname), stem)
     if lib is None:
-        return fn, how
+        return fns, how
     try:
-        return ca.external(fn.name(), str(lib)), how
+        return tuple(ca.external(fn.name(), str(lib)) for fn in fns), how
     except RuntimeError as e:
-        return fn, f"load failed: {e}"
+        return fns, f"load failed: {e}"
 
 
 class BufferedFunction:

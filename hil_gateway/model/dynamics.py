@@ -160,15 +160,22 @@ def make_plant_step(
     x = ca.SX.sym("x", N_X)
     u = ca.SX.sym("u", N_U)
     p = ca.SX.sym("p", N_P)
+    xk = rk4_substeps(f, x, dt_s, substeps, u, p)
+    return ca.Function("plant_step", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
+
+
+def rk4_substeps(f: ca.Function, x: Any, dt_s: float, substeps: int, *held: Any) -> Any:
+    """``substeps`` classical RK4 steps of xdot = f(x, *held) over dt_s (the plant step's integration;
+    also hil_gateway.model.plant_step's)."""
     h = dt_s / substeps
     xk = x
     for _ in range(substeps):
-        k1 = f(xk, u, p)
-        k2 = f(xk + 0.5 * h * k1, u, p)
-        k3 = f(xk + 0.5 * h * k2, u, p)
-        k4 = f(xk + h * k3, u, p)
+        k1 = f(xk, *held)
+        k2 = f(xk + 0.5 * h * k1, *held)
+        k3 = f(xk + 0.5 * h * k2, *held)
+        k4 = f(xk + h * k3, *held)
         xk = xk + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    return ca.Function("plant_step", [x, u, p], [xk], ["x", "u", "p"], ["x_next"])
+    return xk
 
 
 def nominal_p(

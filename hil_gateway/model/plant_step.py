@@ -18,16 +18,13 @@ constant (that would make the one library wrong for the other parameter sets).
 from __future__ import annotations
 
 import functools
-import os
-import tempfile
-from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from hil_gateway.model.compiled import BufferedFunction, build_library
-from hil_gateway.model.dynamics import N_P, N_U, N_X, continuous_dynamics
+from hil_gateway.model.compiled import BufferedFunction, compile_functions
+from hil_gateway.model.dynamics import N_P, N_U, N_X, continuous_dynamics, rk4_substeps
 from hil_gateway.model.params import BurckhardtSurface, RobotParams
 
 ROBOT_INPUTS: tuple[str, ...] = (
@@ -89,14 +86,7 @@ def symbolic_step(dt_s: float, substeps: int) -> ca.Function:
     theta = ca.vertcat(robot.vector(ROBOT_INPUTS), surf.vector(SURFACE_INPUTS))
     xs = ca.SX.sym("xs", N_X)
     f = ca.Function("f_theta", [xs, u, p, theta], [continuous_dynamics(xs, u, p, robot, surf)])
-    h = dt_s / substeps
-    xk = x
-    for _ in range(substeps):
-        k1 = f(xk, u, p, theta)
-        k2 = f(xk + 0.5 * h * k1, u, p, theta)
-        k3 = f(xk + 0.5 * h * k2, u, p, theta)
-        k4 = f(xk + h * k3, u, p, theta)
-        xk = xk + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    xk = rk4_substeps(f, x, dt_s, substeps, u, p, theta)
     return ca.Function("hil_plant_step_theta", [x, u, p, theta], [xk])
 
 
@@ -117,21 +107,7 @@ def chunk_functions(dt_s: float, substeps: int, max_chunk: int, compile: bool = 
     Memoised per step: the functions are pure, and building them costs a code generation."""
     step = symbolic_step(dt_s, substeps)
     fns = tuple(_chunk(step, m) for m in range(1, max_chunk + 1))
-    if not compile:
-        return fns, "disabled"
-    stem = f"hil_plant_{substeps}"
-    with tempfile.TemporaryDirectory() as tmp:
-        cg = ca.CodeGenerator(f"{stem}.c", {"with_header": False})
-        for fn in fns:
-            cg.add(fn)
-        cg.generate(tmp + os.sep)
-        lib, how = build_library(Path(tmp, f"{stem}.c"), stem)
-    if lib is None:
-        return fns, how
-    try:
-        return tuple(ca.external(fn.name(), str(lib)) for fn in fns), how
-    except RuntimeError as e:
-        return fns, f"load failed: {e}"
+    return compile_functions(fns, f"hil_plant_{substeps}", compile)
 
 
 class PlantChunks:
