@@ -52,6 +52,7 @@ from hil_gateway.service.runner import make_scheduler, open_service, run_loop
 from hil_gateway.service.scheduler import CycleTick
 from hil_gateway.service.status import frame_errors
 from hil_gateway.service.supervisor import Mode
+from hil_gateway.traces.socketcan_rx import socket_drops
 from hil_gateway.world.scenario import load_scenario
 
 TRACE_NAME = "can_trace.log"
@@ -562,6 +563,9 @@ def _tap_main(can_cfg: Any, path: str, ready: Any, stop: Any) -> None:
         while not stop.wait(TAP_INTERVAL_S):
             _drain(batches, recorder)
         _drain(batches, recorder)  # what the sockets queued before the stop
+        if batches:  # frames the kernel dropped between drains (a full receive queue): in the bus map
+            drops = [socket_drops(b.sock) for b in batches]
+            recorder.kernel_dropped = None if None in drops else sum(drops)
     finally:
         for n in notifiers:
             n.stop()

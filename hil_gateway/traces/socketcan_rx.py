@@ -54,6 +54,18 @@ def parse_frame(cf: bytes, channel: str, timestamp: float) -> can.Message:
     )
 
 
+def socket_drops(sock: socket.socket) -> int | None:
+    """Frames the kernel dropped on ``sock`` since it was opened (``SO_MEMINFO`` ``sk_drops``: its receive
+    queue was full); None on a kernel without SO_MEMINFO."""
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * SK_MEMINFO_VARS)
+    except OSError:
+        return None
+    if len(raw) < 4 * SK_MEMINFO_VARS:
+        return None
+    return int(struct.unpack_from(f"@{SK_MEMINFO_VARS}I", raw)[SK_MEMINFO_DROPS])
+
+
 class SocketcanReader:
     """Raw CAN sockets on ``channels`` (``vcan0``, ``can1``); :meth:`read` returns what has arrived.
 
@@ -98,12 +110,8 @@ class SocketcanReader:
         """Read each socket's drop counter now (``SO_MEMINFO``; kernels without it: the ``SO_RXQ_OVFL``
         values seen so far stay); returns the total."""
         for s, ch in self._socks:
-            try:
-                raw = s.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * SK_MEMINFO_VARS)
-            except OSError:
-                continue
-            if len(raw) >= 4 * SK_MEMINFO_VARS:
-                drops = struct.unpack_from(f"@{SK_MEMINFO_VARS}I", raw)[SK_MEMINFO_DROPS]
+            drops = socket_drops(s)
+            if drops is not None:
                 self.dropped[ch] = max(self.dropped[ch], drops)
         return self.total_dropped
 
