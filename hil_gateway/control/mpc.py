@@ -48,6 +48,7 @@ import numpy as np
 
 from hil_gateway.control.config import ControllerConfig
 from hil_gateway.control.nlp_codegen import compiled_nlpsol
+from hil_gateway.model import block_solve
 from hil_gateway.model.compiled import BufferedFunction, compile_function
 from hil_gateway.model.dynamics import N_P, N_U, N_X, continuous_dynamics
 from hil_gateway.model.params import RobotParams
@@ -264,7 +265,7 @@ class PredictionModel:
         Bz = ca.substitute(ca.jacobian(f_x, u), x, z)
         G = z - x - h * fz
         M = ca.SX.eye(N_X) - h * Az
-        sol = ca.solve(M, ca.horzcat(G, ca.SX.eye(N_X), h * Bz))
+        sol = block_solve.solve(M, ca.horzcat(G, ca.SX.eye(N_X), h * Bz))
         self.residual = ca.Function("hil_be_residual", [z, x, u, p], [G])
         self.stage = ca.Function(
             "hil_be_stage", [x, z, u, p], [ca.densify(ca.horzcat(z - sol[:, 0], sol[:, 1:]))]
@@ -274,7 +275,7 @@ class PredictionModel:
         for _ in range(ns):
             fk = ca.substitute(f_x, x, xk)
             Mk = ca.SX.eye(N_X) - (h / ns) * ca.substitute(A_x, x, xk)
-            xk = xk + ca.solve(Mk, (h / ns) * fk)
+            xk = xk + block_solve.solve(Mk, (h / ns) * fk)
         self.guess_step = ca.Function("hil_guess_step", [x, u, p], [xk])
         rollout = self.guess_step.mapaccum(f"hil_rollout_{cfg.np_steps}", cfg.np_steps)
         self.rollout_fn, self.build = compile_function(rollout, compile)
@@ -548,6 +549,7 @@ class RtiSolver:
         self._counts_cache: dict[int, np.ndarray] = {}
         self._weights_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._hess_cache: dict[tuple, np.ndarray] = {}
+        self._rows_cache: dict[tuple[int, int], np.ndarray] = {}
         self._cost_growth_run = 0
         self._last_cost: float | None = None
         opts: dict = {"print_time": False}
@@ -594,6 +596,14 @@ class RtiSolver:
         if w is None:
             w = self._weights_cache[ne] = self._make_weights(ne)
         return w
+
+    def _rows(self, ne: int, nbe: int) -> np.ndarray:
+        """A reused (3 ne, nbe) buffer for the output rows of the Gauss-Newton Jacobian (its contents
+        are overwritten by the next cycle's linearisation)."""
+        buf = self._rows_cache.get((ne, nbe))
+        if buf is None:
+            buf = self._rows_cache[ne, nbe] = np.empty((3 * ne, nbe))
+        return buf
 
     def _make_weights(self, ne: int) -> tuple[np.ndarray, np.ndarray]:
         N = self.cfg.np_steps
@@ -728,7 +738,8 @@ class RtiSolver:
         Xz = np.vstack([Xlin[:1], Ro[N_ROWS : N_ROWS + N_X, :].T])  # X + g (dU = 0)
         Gv = Go.T[:ne, : N_X * nb].reshape(ne, nb, N_X)
         # Gauss-Newton rows: the outputs (weighted G rows), and the slip rows outside the dead band only
-        Ja = (Wq[:, :ne].T[:, :, None] * Gv[:, :nbe, :3].transpose(0, 2, 1)).reshape(3 * ne, nbe)
+        Ja = self._rows(ne, nbe)
+        np.multiply(Wq[:, :ne].T[:, :, None], Gv[:, :nbe, :3].transpose(0, 2, 1), out=Ja.reshape(ne, 3, nbe))
         ra = Ro[:3, :ne].T.reshape(-1)
         rs = Ro[3:N_ROWS, :ne]
         wheel, ks = np.nonzero(rs)
@@ -792,7 +803,7 @@ class RtiSolver:
         dU[:nbe] = dUe
         dX = np.zeros_like(Xlin)
         dX[1:] = Xz[1:] - Xlin[1:]
-        dX[1 : ne + 1] += np.einsum("kji,j->ki", Gv[:, :nbe, :], dUe)
+        dX[1 : ne + 1] += dUe @ Gv[:, :nbe, :]  # (ne, 10): G_k dU, one stacked BLAS call
         # ---- safeguard: Armijo backtracking on phi = J + sum mu |G| ----------------------------------
         alpha = 1.0
         if cfg.line_search:
