@@ -65,7 +65,7 @@ class PlantModels:
 
     def summary(self) -> dict[str, Any]:
         """The ``plant`` object of metrics.json (effective INS figures)."""
-        return self.profile.summary(self.seed, self.ins)
+        return self.profile.summary(self.seed, self.ins.errors)
 
 
 def plant_models(
@@ -85,7 +85,7 @@ def plant_models(
     """The plant's models for ``profile`` and ``seed``.
 
     ``encoder_counts_per_rev`` (an explicit ``[emulator]`` setting) wins over the profile's, which wins
-    over the bus scaling ``[can.drives] encoder_increments_per_rev``. ``ins_overrides`` are ``InsConfig``
+    over the bus scaling ``[can.drives] encoder_increments_per_rev``. ``ins_overrides`` are ``InsErrors``
     fields replacing the profile's INS figures (the ``[emulator] ins_*`` keys).
     """
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -104,25 +104,17 @@ def plant_models(
         torque_ripple_fraction=pd.torque_ripple_fraction,
         torque_ripple_per_rev=pd.torque_ripple_per_rev,
     )
-    e = profile.ins
+    errors = profile.ins
+    if ins_overrides:
+        errors = dataclasses.replace(errors, **ins_overrides)
     ins = InsConfig(
         origin=origin,
         inspvacmp_rate_hz=can_cfg.ins.inspvacmp_rate_hz,
         position_rapid_rate_hz=can_cfg.ins.rapid_rate_hz,
         cog_sog_rate_hz=can_cfg.ins.rapid_rate_hz,
-        latency_s=e.latency_s,
-        position_noise_m=e.position_rms_m,
-        position_correlation_s=e.position_correlation_s,
-        velocity_noise_mps=e.velocity_rms_mps,
-        velocity_correlation_s=e.velocity_correlation_s,
-        attitude_noise_rad=e.roll_pitch_rms_rad,
-        attitude_correlation_s=e.roll_pitch_correlation_s,
-        heading_noise_rad=e.heading_rms_rad,
-        heading_correlation_s=e.heading_correlation_s,
+        errors=errors,
         seed=seed,
     )
-    if ins_overrides:
-        ins = dataclasses.replace(ins, **ins_overrides)
     rng = np.random.default_rng([seed, RNG_STREAM_DRIVES])
     phases = tuple(float(v) for v in rng.uniform(0.0, 2.0 * math.pi, 4))
     return PlantModels(

@@ -230,10 +230,10 @@ class Emulator:
             k: v
             for k, v in (
                 ("latency_s", c.ins_latency_s),
-                ("position_noise_m", c.ins_position_noise_m),
-                ("velocity_noise_mps", c.ins_velocity_noise_mps),
-                ("attitude_noise_rad", c.ins_attitude_noise_rad),
-                ("heading_noise_rad", c.ins_attitude_noise_rad),
+                ("position_rms_m", c.ins_position_noise_m),
+                ("velocity_rms_mps", c.ins_velocity_noise_mps),
+                ("roll_pitch_rms_rad", c.ins_attitude_noise_rad),
+                ("heading_rms_rad", c.ins_attitude_noise_rad),
             )
             if v > 0
         }

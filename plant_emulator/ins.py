@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -33,18 +33,43 @@ SECONDS_PER_WEEK = 604800.0
 
 
 @dataclass(frozen=True)
+class InsErrors:
+    """SPAN INS output errors. RMS values per axis; each error is a first-order Gauss-Markov process
+    with that RMS and correlation time (0: white, a new draw per solution). SI units.
+
+    Attributes:
+        latency_s: measurement to output, s (the GNSS time field keeps the measurement time).
+        position_rms_m, position_correlation_s: east, north, up position error.
+        velocity_rms_mps, velocity_correlation_s: east, north, up velocity error.
+        roll_pitch_rms_rad, roll_pitch_correlation_s: roll and pitch error.
+        heading_rms_rad, heading_correlation_s: azimuth (heading) error.
+    """
+
+    latency_s: float = 0.0
+    position_rms_m: float = 0.0
+    position_correlation_s: float = 0.0
+    velocity_rms_mps: float = 0.0
+    velocity_correlation_s: float = 0.0
+    roll_pitch_rms_rad: float = 0.0
+    roll_pitch_correlation_s: float = 0.0
+    heading_rms_rad: float = 0.0
+    heading_correlation_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"ins.{f.name} must be >= 0, got {v}")
+
+
+@dataclass(frozen=True)
 class InsConfig:
     """Configuration of the emulated SPAN receiver.
 
     Attributes:
         origin: WGS84 origin of the world frame (X east, Y north), deg, deg, m.
         inspvacmp_rate_hz, position_rapid_rate_hz, cog_sog_rate_hz: output rates, Hz (0 disables one).
-        latency_s: delay from measurement to output, s.
-        position_noise_m, velocity_noise_mps, attitude_noise_rad: RMS error per axis (east / north / up;
-            roll / pitch / heading), 0 = exact.
-        heading_noise_rad: RMS heading error; None: ``attitude_noise_rad``.
-        position_correlation_s, velocity_correlation_s, attitude_correlation_s, heading_correlation_s:
-            correlation times of the Gauss-Markov errors, s (0: white; heading None: the attitude's).
+        errors: latency and Gauss-Markov errors (:class:`InsErrors`; default: none, an exact receiver).
         seed: seed of the noise generator (runs are reproducible).
         gps_epoch_s: GPS time at plant time 0, s since the GPS epoch.
         ins_status, position_type: the enumerations the receiver reports (solution good, INS RTK fixed).
@@ -54,16 +79,8 @@ class InsConfig:
     inspvacmp_rate_hz: float = 50.0
     position_rapid_rate_hz: float = 10.0
     cog_sog_rate_hz: float = 10.0
-    latency_s: float = 0.0
-    position_noise_m: float = 0.0
-    velocity_noise_mps: float = 0.0
-    attitude_noise_rad: float = 0.0
+    errors: InsErrors = field(default_factory=InsErrors)
     seed: int = 0
-    heading_noise_rad: float | None = None
-    position_correlation_s: float = 0.0
-    velocity_correlation_s: float = 0.0
-    attitude_correlation_s: float = 0.0
-    heading_correlation_s: float | None = None
     gps_epoch_s: float = DEFAULT_GPS_EPOCH_S
     ins_status: int = INS_STATUS_SOLUTION_GOOD
     position_type: int = POS_TYPE_INS_RTKFIXED
@@ -73,32 +90,6 @@ class InsConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"ins.{name} must be >= 0 Hz, got {v}")
-        for name in (
-            "latency_s",
-            "position_noise_m",
-            "velocity_noise_mps",
-            "attitude_noise_rad",
-            "heading_noise_rad",
-            "position_correlation_s",
-            "velocity_correlation_s",
-            "attitude_correlation_s",
-            "heading_correlation_s",
-        ):
-            v = getattr(self, name)
-            if v is not None and not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"ins.{name} must be >= 0, got {v}")
-
-    @property
-    def heading_rms_rad(self) -> float:
-        """RMS heading error, rad (``heading_noise_rad``, else ``attitude_noise_rad``)."""
-        return self.attitude_noise_rad if self.heading_noise_rad is None else self.heading_noise_rad
-
-    @property
-    def heading_tau_s(self) -> float:
-        """Correlation time of the heading error, s."""
-        return (
-            self.attitude_correlation_s if self.heading_correlation_s is None else self.heading_correlation_s
-        )
 
 
 @dataclass(frozen=True)
@@ -212,13 +203,14 @@ class InsModel:
 
     def __post_init__(self) -> None:
         c = self.config
+        e = c.errors
         self._rng = np.random.default_rng(c.seed)
         # drawn in this order per solution (white: the same numbers as the white-noise model before)
         self._errors = {
-            "position": GaussMarkov(3, c.position_noise_m, c.position_correlation_s),
-            "velocity": GaussMarkov(3, c.velocity_noise_mps, c.velocity_correlation_s),
-            "roll_pitch": GaussMarkov(2, c.attitude_noise_rad, c.attitude_correlation_s),
-            "heading": GaussMarkov(1, c.heading_rms_rad, c.heading_tau_s),
+            "position": GaussMarkov(3, e.position_rms_m, e.position_correlation_s),
+            "velocity": GaussMarkov(3, e.velocity_rms_mps, e.velocity_correlation_s),
+            "roll_pitch": GaussMarkov(2, e.roll_pitch_rms_rad, e.roll_pitch_correlation_s),
+            "heading": GaussMarkov(1, e.heading_rms_rad, e.heading_correlation_s),
         }
         # first output one period after start, then on the grid k / rate
         self._next_due_s = {n: (1.0 / self._rate(n) if self._rate(n) > 0 else math.inf) for n in OUTPUTS}
@@ -245,13 +237,14 @@ class InsModel:
         roll = 0.0
         pitch = grade_rad
         err = {name: gm.sample(t_s, self._rng) for name, gm in self._errors.items()}
-        if c.position_noise_m > 0:
+        rms = c.errors
+        if rms.position_rms_m > 0:
             x, y, up_m = (float(v + e) for v, e in zip((x, y, up_m), err["position"], strict=True))
-        if c.velocity_noise_mps > 0:
+        if rms.velocity_rms_mps > 0:
             east, north, up = (float(v + e) for v, e in zip((east, north, up), err["velocity"], strict=True))
-        if c.attitude_noise_rad > 0:
+        if rms.roll_pitch_rms_rad > 0:
             roll, pitch = (float(v + e) for v, e in zip((roll, pitch), err["roll_pitch"], strict=True))
-        if c.heading_rms_rad > 0:
+        if rms.heading_rms_rad > 0:
             psi += float(err["heading"][0])
         lat, lon, h = enu_to_geodetic(x, y, up_m, c.origin)
         gps = c.gps_epoch_s + t_s
@@ -285,7 +278,7 @@ class InsModel:
                 period = 1.0 / self._rate(n)
                 # keep the output grid fixed (no drift) but never emit twice for one instant
                 self._next_due_s[n] = max(self._next_due_s[n] + period, t_s + 0.5 * period)
-                self._queue.append((t_s + self.config.latency_s, n, sol))
+                self._queue.append((t_s + self.config.errors.latency_s, n, sol))
         out: list[tuple[str, InsSolution]] = []
         while self._queue and self._queue[0][0] <= t_s + 1e-9:
             _, n, sol = self._queue.popleft()

@@ -32,6 +32,7 @@ from typing import Any
 from hil_gateway.errors import ConfigError
 from hil_gateway.model.params import BurckhardtSurface, RobotParams
 from hil_gateway.tomlconf import read_toml
+from plant_emulator.ins import InsErrors
 
 DEFAULT_PLANT_PROFILE = "bitnaza"
 """Profile of ``hil-gateway sim``, ``hil-gateway demo`` and ``plant-emulator run`` without ``--plant``.
@@ -98,30 +99,6 @@ class CylinderImperfections:
 
     speed_scale: float = 1.0
     time_constant_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class InsErrors:
-    """SPAN INS output errors. RMS values per axis; each error is a first-order Gauss-Markov process
-    with that RMS and correlation time (0: white, a new draw per solution). SI units.
-
-    Attributes:
-        latency_s: measurement to output, s (the GNSS time field keeps the measurement time).
-        position_rms_m, position_correlation_s: east, north, up position error.
-        velocity_rms_mps, velocity_correlation_s: east, north, up velocity error.
-        roll_pitch_rms_rad, roll_pitch_correlation_s: roll and pitch error.
-        heading_rms_rad, heading_correlation_s: azimuth (heading) error.
-    """
-
-    latency_s: float = 0.0
-    position_rms_m: float = 0.0
-    position_correlation_s: float = 0.0
-    velocity_rms_mps: float = 0.0
-    velocity_correlation_s: float = 0.0
-    roll_pitch_rms_rad: float = 0.0
-    roll_pitch_correlation_s: float = 0.0
-    heading_rms_rad: float = 0.0
-    heading_correlation_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -307,25 +284,21 @@ class PlantProfile:
             leg=leg,
         )
 
-    def summary(self, seed: int, ins: Any = None) -> dict[str, Any]:
-        """The ``plant`` object of metrics.json. ``ins``: the effective ``InsConfig`` when the run changed
-        the profile's INS figures (``[emulator] ins_*``); default: the profile's."""
+    def summary(self, seed: int, ins: InsErrors | None = None) -> dict[str, Any]:
+        """The ``plant`` object of metrics.json. ``ins``: the effective INS errors when the run changed
+        the profile's latency and RMS figures (``[emulator] ins_*``); default: the profile's. The
+        correlation times are the profile's."""
         e = self.ins
-        pos, vel, heading, latency = e.position_rms_m, e.velocity_rms_mps, e.heading_rms_rad, e.latency_s
-        roll_pitch = e.roll_pitch_rms_rad
-        if ins is not None:
-            pos, vel, latency = ins.position_noise_m, ins.velocity_noise_mps, ins.latency_s
-            roll_pitch = ins.attitude_noise_rad
-            heading = ins.heading_noise_rad if ins.heading_noise_rad is not None else ins.attitude_noise_rad
+        shown = e if ins is None else ins
         return {
             "profile": self.name,
             "source": self.source,
             "seed": int(seed),
-            "ins_position_noise_m": pos,
-            "ins_velocity_noise_mps": vel,
-            "ins_roll_pitch_noise_deg": math.degrees(roll_pitch),
-            "ins_heading_noise_deg": math.degrees(heading),
-            "ins_latency_s": latency,
+            "ins_position_noise_m": shown.position_rms_m,
+            "ins_velocity_noise_mps": shown.velocity_rms_mps,
+            "ins_roll_pitch_noise_deg": math.degrees(shown.roll_pitch_rms_rad),
+            "ins_heading_noise_deg": math.degrees(shown.heading_rms_rad),
+            "ins_latency_s": shown.latency_s,
             "ins_position_correlation_s": e.position_correlation_s,
             "ins_velocity_correlation_s": e.velocity_correlation_s,
             "ins_heading_correlation_s": e.heading_correlation_s,

@@ -38,7 +38,7 @@ from hil_gateway.world.geodesy import EnuOrigin
 from hil_gateway.world.scenario import Scenario
 from plant_emulator.devices import PlantDevices, plant_models
 from plant_emulator.emulator import EmulatorConfig
-from plant_emulator.ins import InsConfig
+from plant_emulator.ins import InsErrors
 from plant_emulator.physics import PhysicsOptions, PlantPhysics
 from plant_emulator.profile import PlantProfile, load_plant_profile
 
@@ -120,7 +120,7 @@ def run_closed_loop(
             options=PhysicsOptions(cylinder_time_constant_s=profile.cylinder.time_constant_s),
             initial_state=initial_state,
         )
-        summary = profile.summary(seed, InsConfig())  # the controller sees the true state: no INS errors
+        summary = profile.summary(seed, InsErrors())  # the controller sees the true state: no INS errors
         n_cycles = int(round(duration / dt))
         for k in range(n_cycles):
             t = k * dt
@@ -155,7 +155,7 @@ def run_closed_loop(
         # the gateway's estimator, configured as on the robot: the INS's datasheet latency (the profile's
         # nominal figure, not this seed's draw) and position accuracy
         estimator = make_estimator(scenario, params.track_nominal_m, estimator_kind)
-        link = CanFeedback(estimator, can_cfg, params, GnssClock(latency_floor_s=models.ins.latency_s))
+        link = CanFeedback(estimator, can_cfg, params, GnssClock(latency_floor_s=models.ins.errors.latency_s))
         delivered: list = []
         mission_t: float | None = None
         clock = MissionClock(dt, ctl, scenario.path)

@@ -7,7 +7,7 @@ import pytest
 
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from plant_emulator.clock import LockstepClock, make_clock
-from plant_emulator.ins import InsConfig, InsModel
+from plant_emulator.ins import InsConfig, InsErrors, InsModel
 
 
 def state(x=0.0, y=0.0, psi=0.0, vx=0.0, vy=0.0, r=0.0):
@@ -55,14 +55,14 @@ def test_velocity_and_course_conventions():
 
 
 def test_latency_delays_output():
-    out = run(InsModel(InsConfig(latency_s=0.005)), 0.1)
+    out = run(InsModel(InsConfig(errors=InsErrors(latency_s=0.005))), 0.1)
     first = [t for t, n, s in out if n == "inspvacmp"][0]
     assert first == pytest.approx(0.025)
     assert all(t - s.stamp_s == pytest.approx(0.005) for t, _, s in out)
 
 
 def test_noise_is_seeded_and_has_the_configured_size():
-    cfg = InsConfig(position_noise_m=0.5, seed=3)
+    cfg = InsConfig(errors=InsErrors(position_rms_m=0.5), seed=3)
     origin = cfg.origin
     a = [InsModel(cfg).solution(0.0, state()) for _ in range(1)]
     b = [InsModel(cfg).solution(0.0, state()) for _ in range(1)]

@@ -24,7 +24,14 @@ from plant_emulator.bench import BenchClient
 from plant_emulator.cylinder import follow_target
 from plant_emulator.drive import DriveConfig, WheelDrive
 from plant_emulator.emulator import Emulator, EmulatorConfig
-from plant_emulator.ins import DEFAULT_GPS_EPOCH_S, SECONDS_PER_WEEK, GaussMarkov, InsConfig, InsModel
+from plant_emulator.ins import (
+    DEFAULT_GPS_EPOCH_S,
+    SECONDS_PER_WEEK,
+    GaussMarkov,
+    InsConfig,
+    InsErrors,
+    InsModel,
+)
 from plant_emulator.profile import load_plant_profile
 
 PARAMS = load_robot_params()
@@ -50,23 +57,22 @@ def errors(model: InsModel, n: int, dt_s: float = 0.02) -> np.ndarray:
 
 def test_ins_errors_have_the_configured_rms_and_correlation():
     tau = 0.2  # short correlation so 4000 samples (80 s) hold 400 correlation times
-    cfg = InsConfig(
-        origin=ORIGIN,
-        position_noise_m=0.01,
+    errors_cfg = InsErrors(
+        position_rms_m=0.01,
         position_correlation_s=tau,
-        velocity_noise_mps=0.02,
+        velocity_rms_mps=0.02,
         velocity_correlation_s=tau,
-        attitude_noise_rad=math.radians(0.015),
-        heading_noise_rad=math.radians(0.05),
+        roll_pitch_rms_rad=math.radians(0.015),
+        heading_rms_rad=math.radians(0.05),
         heading_correlation_s=tau,
-        seed=11,
     )
+    cfg = InsConfig(origin=ORIGIN, errors=errors_cfg, seed=11)
     e = errors(InsModel(cfg), 4000)
     rms = np.sqrt(np.mean(e**2, axis=0))
     assert rms == pytest.approx([0.01, 0.01, 0.02, math.radians(0.05)], rel=0.15)
     lag1 = [np.corrcoef(e[:-1, i], e[1:, i])[0, 1] for i in range(4)]
     assert lag1 == pytest.approx([math.exp(-0.02 / tau)] * 4, abs=0.03)  # first-order Gauss-Markov
-    white = errors(InsModel(InsConfig(origin=ORIGIN, position_noise_m=0.01, seed=2)), 4000)
+    white = errors(InsModel(InsConfig(origin=ORIGIN, errors=InsErrors(position_rms_m=0.01), seed=2)), 4000)
     assert abs(np.corrcoef(white[:-1, 0], white[1:, 0])[0, 1]) < 0.05
     assert np.sqrt(np.mean(white[:, 0] ** 2)) == pytest.approx(0.01, rel=0.1)
 
@@ -74,17 +80,7 @@ def test_ins_errors_have_the_configured_rms_and_correlation():
 def test_bitnaza_ins_errors_over_many_seeds_have_the_datasheet_rms():
     """The ensemble over 3000 seeds at one instant: each process starts stationary, with the profile's RMS."""
     p = load_plant_profile("bitnaza").ins
-    base = dict(
-        origin=ORIGIN,
-        position_noise_m=p.position_rms_m,
-        position_correlation_s=p.position_correlation_s,
-        velocity_noise_mps=p.velocity_rms_mps,
-        velocity_correlation_s=p.velocity_correlation_s,
-        attitude_noise_rad=p.roll_pitch_rms_rad,
-        attitude_correlation_s=p.roll_pitch_correlation_s,
-        heading_noise_rad=p.heading_rms_rad,
-        heading_correlation_s=p.heading_correlation_s,
-    )
+    base = dict(origin=ORIGIN, errors=p)
     e = np.vstack([errors(InsModel(InsConfig(**base, seed=s)), 1) for s in range(3000)])
     rms = np.sqrt(np.mean(e**2, axis=0))
     assert rms == pytest.approx([0.01, 0.01, 0.02, math.radians(0.05)], rel=0.08)
@@ -95,7 +91,8 @@ def test_bitnaza_ins_errors_over_many_seeds_have_the_datasheet_rms():
 
 
 def test_ins_errors_are_reproducible_per_seed():
-    cfg = dict(origin=ORIGIN, position_noise_m=0.01, position_correlation_s=5.0, velocity_noise_mps=0.02)
+    e = InsErrors(position_rms_m=0.01, position_correlation_s=5.0, velocity_rms_mps=0.02)
+    cfg = dict(origin=ORIGIN, errors=e)
     a = errors(InsModel(InsConfig(**cfg, seed=7)), 50)
     b = errors(InsModel(InsConfig(**cfg, seed=7)), 50)
     c = errors(InsModel(InsConfig(**cfg, seed=8)), 50)
@@ -111,7 +108,9 @@ def test_gauss_markov_zero_rms_draws_nothing():
 
 def test_ins_solution_carries_the_measurement_time_and_arrives_latency_later():
     latency = 0.02
-    model = InsModel(InsConfig(origin=ORIGIN, latency_s=latency, velocity_noise_mps=0.02, seed=1))
+    model = InsModel(
+        InsConfig(origin=ORIGIN, errors=InsErrors(latency_s=latency, velocity_rms_mps=0.02), seed=1)
+    )
     codec = Codec(load_can_config())
     got = []
     for k in range(1, 501):  # 0.5 s at the 1 ms physics grid

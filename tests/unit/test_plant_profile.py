@@ -120,13 +120,13 @@ def test_plant_models_apply_the_profile_and_the_precedence_of_the_encoder():
     can_cfg = load_can_config()
     ideal = plant_models(PARAMS, load_plant_profile("ideal"), 0, can_cfg, ORIGIN)
     assert ideal.drive.encoder_counts_per_rev == can_cfg.drives.encoder_increments_per_rev
-    assert ideal.drive.torque_time_constant_s == 0.0 and ideal.ins.latency_s == 0.0
-    assert ideal.ins.position_noise_m == 0.0 and ideal.params is PARAMS
+    assert ideal.drive.torque_time_constant_s == 0.0 and ideal.ins.errors.latency_s == 0.0
+    assert ideal.ins.errors.position_rms_m == 0.0 and ideal.params is PARAMS
     b = load_plant_profile("bitnaza")
     m = plant_models(PARAMS, b, 3, can_cfg, ORIGIN)
     assert m.drive.encoder_counts_per_rev == b.drive.encoder_counts_per_rev
     assert m.drive.torque_time_constant_s == b.drive.torque_time_constant_s
-    assert m.ins.latency_s == 0.02 and m.ins.seed == 3 and m.ins.heading_rms_rad == b.ins.heading_rms_rad
+    assert m.ins.errors == b.ins and m.ins.errors.latency_s == 0.02 and m.ins.seed == 3
     assert m.physics_options.cylinder_time_constant_s == b.cylinder.time_constant_s
     explicit = plant_models(PARAMS, b, 0, can_cfg, ORIGIN, encoder_counts_per_rev=4096)
     assert explicit.drive.encoder_counts_per_rev == 4096  # an explicit [emulator] setting wins
