@@ -27,13 +27,8 @@ from hil_gateway.model.params import RobotParams, RobotParamsError, load_robot_p
 from hil_gateway.rt import limit_numeric_threads
 from hil_gateway.world.scenario import Scenario, ScenarioError, load_scenario
 from plant_emulator.clock import CLOCK_MODES
-from plant_emulator.emulator import (
-    Emulator,
-    EmulatorConfig,
-    EmulatorConfigError,
-    check_consistency,
-    load_emulator_config,
-)
+from plant_emulator.config import EmulatorConfig, EmulatorConfigError, load_emulator_config
+from plant_emulator.emulator import Emulator, check_consistency
 from plant_emulator.profile import DEFAULT_PLANT_PROFILE, PlantProfile, PlantProfileError, load_plant_profile
 
 log = logging.getLogger("plant_emulator")

@@ -12,7 +12,6 @@ and sensor models (a plant profile applied), used by the :class:`~plant_emulator
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -23,6 +22,7 @@ from hil_gateway.can.config import CanConfig
 from hil_gateway.model.params import RobotParams
 from hil_gateway.world.geodesy import EnuOrigin
 from plant_emulator.cia402 import NmtState
+from plant_emulator.config import EmulatorConfig
 from plant_emulator.drive import DriveConfig, DriveTpdo, WheelDrive
 from plant_emulator.ins import InsConfig, InsModel, InsSolution
 from plant_emulator.physics import PhysicsOptions, PlantPhysics
@@ -74,54 +74,48 @@ def plant_models(
     seed: int,
     can_cfg: CanConfig,
     origin: EnuOrigin,
-    *,
-    dt_s: float = 0.001,
-    substeps: int = 8,
-    torque_rate_limit_nm_per_s: float = 1000.0,
-    encoder_counts_per_rev: int | None = None,
-    drive_rpdo_timeout_s: float = 0.1,
-    ins_overrides: dict[str, float] | None = None,
+    config: EmulatorConfig | None = None,
 ) -> PlantModels:
-    """The plant's models for ``profile`` and ``seed``.
+    """The plant's models for ``profile`` and ``seed``; ``config``: the ``[emulator]`` settings (default:
+    ``EmulatorConfig()``): physics step, drive slew rate and RPDO watchdog, and figures that replace the
+    profile's.
 
-    ``encoder_counts_per_rev`` (an explicit ``[emulator]`` setting) wins over the profile's, which wins
-    over the bus scaling ``[can.drives] encoder_increments_per_rev``. ``ins_overrides`` are ``InsErrors``
-    fields replacing the profile's INS figures (the ``[emulator] ins_*`` keys).
+    ``[emulator] encoder_increments_per_rev`` (when set) wins over the profile's encoder, which wins over
+    the bus scaling ``[can.drives] encoder_increments_per_rev``; non-zero ``[emulator] ins_*`` figures
+    replace the profile's INS errors (:meth:`EmulatorConfig.ins_errors`).
     """
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be an integer >= 0, got {seed!r}")
+    c = config or EmulatorConfig()
     d = can_cfg.drives
     pd = profile.drive
     drive = DriveConfig(
         max_torque_nm=params.motor_torque_max_nm,
-        torque_rate_limit_nm_per_s=torque_rate_limit_nm_per_s,
-        encoder_counts_per_rev=encoder_counts_per_rev
+        torque_rate_limit_nm_per_s=c.torque_rate_limit_nm_per_s,
+        encoder_counts_per_rev=c.encoder_increments_per_rev
         or pd.encoder_counts_per_rev
         or d.encoder_increments_per_rev,
         gear_ratio=d.gear_ratio,
-        rpdo_timeout_s=drive_rpdo_timeout_s,
+        rpdo_timeout_s=c.drive_rpdo_timeout_s,
         torque_time_constant_s=pd.torque_time_constant_s,
         torque_ripple_fraction=pd.torque_ripple_fraction,
         torque_ripple_per_rev=pd.torque_ripple_per_rev,
     )
-    errors = profile.ins
-    if ins_overrides:
-        errors = dataclasses.replace(errors, **ins_overrides)
     ins = InsConfig(
         origin=origin,
         inspvacmp_rate_hz=can_cfg.ins.inspvacmp_rate_hz,
         position_rapid_rate_hz=can_cfg.ins.rapid_rate_hz,
         cog_sog_rate_hz=can_cfg.ins.rapid_rate_hz,
-        errors=errors,
+        errors=c.ins_errors(profile.ins),
         seed=seed,
     )
     rng = np.random.default_rng([seed, RNG_STREAM_DRIVES])
     phases = tuple(float(v) for v in rng.uniform(0.0, 2.0 * math.pi, 4))
     return PlantModels(
         params=profile.plant_params(params),
-        dt_s=dt_s,
+        dt_s=c.dt_s,
         physics_options=PhysicsOptions(
-            substeps=substeps, cylinder_time_constant_s=profile.cylinder.time_constant_s
+            substeps=c.substeps, cylinder_time_constant_s=profile.cylinder.time_constant_s
         ),
         drive=drive,
         ins=ins,

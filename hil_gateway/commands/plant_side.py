@@ -29,7 +29,7 @@ from hil_gateway.hil.perception_standin import (
 from hil_gateway.hil.plant_side import DirectBuses, PlantSide, parse_faults
 from hil_gateway.perception.zenoh_link import load_config
 from hil_gateway.world.scenario import load_scenario
-from plant_emulator.emulator import EmulatorConfig
+from plant_emulator.config import EmulatorConfig
 from plant_emulator.profile import load_plant_profile
 
 PROG = "python -m hil_gateway.commands.plant_side"

@@ -207,7 +207,7 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         ZenohPerceptionStandIn,
     )
     from hil_gateway.perception.zenoh_link import load_config
-    from plant_emulator.emulator import EmulatorConfig
+    from plant_emulator.config import EmulatorConfig
     from plant_emulator.profile import load_plant_profile
 
     plant = load_plant_profile(opts.plant)  # a bad profile fails before anything starts

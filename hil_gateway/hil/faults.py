@@ -61,7 +61,7 @@ from hil_gateway.service.scheduler import CycleTick, LockstepScheduler
 from hil_gateway.service.supervisor import Mode
 from hil_gateway.world.obstacles import ObstacleEvent
 from hil_gateway.world.scenario import load_scenario
-from plant_emulator.emulator import EmulatorConfig
+from plant_emulator.config import EmulatorConfig
 from plant_emulator.profile import load_plant_profile
 
 # the paper's Test 1 maximum tracking errors (X m, Y m, yaw deg), Sec. 5

@@ -45,7 +45,8 @@ from hil_gateway.can.cia402 import COB_SYNC, STATUSWORD_OF_STATE, Cia402State, E
 from hil_gateway.can.codec import Codec
 from hil_gateway.can.config import CanConfig
 from hil_gateway.model.params import load_robot_params
-from plant_emulator.emulator import Emulator, EmulatorConfig
+from plant_emulator.config import EmulatorConfig
+from plant_emulator.emulator import Emulator
 
 FAULT_KINDS = (
     "ins_stop",

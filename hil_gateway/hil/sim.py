@@ -37,7 +37,6 @@ from hil_gateway.service.mission import MissionClock
 from hil_gateway.world.geodesy import EnuOrigin
 from hil_gateway.world.scenario import Scenario
 from plant_emulator.devices import PlantDevices, plant_models
-from plant_emulator.emulator import EmulatorConfig
 from plant_emulator.ins import InsErrors
 from plant_emulator.physics import PhysicsOptions, PlantPhysics
 from plant_emulator.profile import PlantProfile, load_plant_profile
@@ -141,14 +140,7 @@ def run_closed_loop(
     else:
         can_cfg = load_can_config()
         origin = EnuOrigin(*scenario.origin)
-        models = plant_models(
-            base,
-            profile,
-            seed,
-            can_cfg,
-            origin,
-            torque_rate_limit_nm_per_s=EmulatorConfig().torque_rate_limit_nm_per_s,
-        )
+        models = plant_models(base, profile, seed, can_cfg, origin)  # the emulator's default settings
         summary = models.summary()
         devices = PlantDevices(models, plant_scenario, initial_state=initial_state)
         physics = devices.physics

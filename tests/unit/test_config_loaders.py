@@ -19,7 +19,7 @@ from hil_gateway.rt import RtConfig
 from hil_gateway.service.config import ServiceConfig, load_service_config
 from hil_gateway.tomlconf import Table, read_toml
 from hil_gateway.world.scenario import load_scenario
-from plant_emulator.emulator import EmulatorConfig, load_emulator_config
+from plant_emulator.config import EmulatorConfig, load_emulator_config
 
 DEPLOY_TOML = Path(__file__).resolve().parents[2] / "deploy" / "gateway.toml"
 

@@ -14,7 +14,8 @@ from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient, model_prediction
-from plant_emulator.emulator import Emulator, EmulatorConfig, EmulatorConfigError
+from plant_emulator.config import EmulatorConfig, EmulatorConfigError
+from plant_emulator.emulator import Emulator
 from plant_emulator.profile import load_plant_profile
 
 PARAMS = load_robot_params()

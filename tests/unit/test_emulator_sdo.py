@@ -18,7 +18,8 @@ from hil_gateway.can.config import config_from_dict
 from hil_gateway.can.eds import CYLINDER_EDS, CYLINDER_IDENTITY, DRIVE_EDS, DRIVE_IDENTITY, eds_dir
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.scenario import load_scenario
-from plant_emulator.emulator import Emulator, EmulatorConfig
+from plant_emulator.config import EmulatorConfig
+from plant_emulator.emulator import Emulator
 from plant_emulator.profile import load_plant_profile
 
 PARAMS = load_robot_params()

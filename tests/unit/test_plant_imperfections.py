@@ -21,9 +21,10 @@ from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
 from hil_gateway.world.scenario import load_scenario
 from plant_emulator.bench import BenchClient
+from plant_emulator.config import EmulatorConfig
 from plant_emulator.cylinder import follow_target
 from plant_emulator.drive import DriveConfig, WheelDrive
-from plant_emulator.emulator import Emulator, EmulatorConfig
+from plant_emulator.emulator import Emulator
 from plant_emulator.ins import (
     DEFAULT_GPS_EPOCH_S,
     SECONDS_PER_WEEK,

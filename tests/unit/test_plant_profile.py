@@ -9,6 +9,7 @@ import pytest
 from hil_gateway.can.config import load_can_config
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin
+from plant_emulator.config import EmulatorConfig
 from plant_emulator.devices import plant_models
 from plant_emulator.profile import (
     DEFAULT_PLANT_PROFILE,
@@ -128,7 +129,7 @@ def test_plant_models_apply_the_profile_and_the_precedence_of_the_encoder():
     assert m.drive.torque_time_constant_s == b.drive.torque_time_constant_s
     assert m.ins.errors == b.ins and m.ins.errors.latency_s == 0.02 and m.ins.seed == 3
     assert m.physics_options.cylinder_time_constant_s == b.cylinder.time_constant_s
-    explicit = plant_models(PARAMS, b, 0, can_cfg, ORIGIN, encoder_counts_per_rev=4096)
+    explicit = plant_models(PARAMS, b, 0, can_cfg, ORIGIN, EmulatorConfig(encoder_increments_per_rev=4096))
     assert explicit.drive.encoder_counts_per_rev == 4096  # an explicit [emulator] setting wins
     # the drives' ripple phases come from the seed: reproducible, and another seed gives others
     assert m.ripple_phases_rad == plant_models(PARAMS, b, 3, can_cfg, ORIGIN).ripple_phases_rad

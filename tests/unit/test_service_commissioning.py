@@ -15,7 +15,8 @@ from hil_gateway.resources import data_path
 from hil_gateway.service.commissioning import CommissioningConfig, CommissioningError, commission
 from hil_gateway.service.config import service_config_from_dict
 from hil_gateway.world.scenario import load_scenario
-from plant_emulator.emulator import Emulator, EmulatorConfig
+from plant_emulator.config import EmulatorConfig
+from plant_emulator.emulator import Emulator
 from plant_emulator.profile import load_plant_profile
 
 PARAMS = load_robot_params()

@@ -20,7 +20,7 @@ from hil_gateway.hil.plant_side import DirectBuses, PlantSide
 from hil_gateway.service.config import ServiceConfig
 from hil_gateway.service.runner import EXIT_EXCEPTION, make_scheduler, open_service, serve
 from hil_gateway.world.scenario import load_scenario
-from plant_emulator.emulator import EmulatorConfig
+from plant_emulator.config import EmulatorConfig
 from plant_emulator.profile import load_plant_profile
 
 
