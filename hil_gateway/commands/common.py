@@ -3,12 +3,26 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
+from typing import Any, TypeVar
 
 import can
 
 from hil_gateway.traces.busspec import DEFAULT_INTERFACE, BusSpec, parse_bus_spec
 from plant_emulator.profile import DEFAULT_PLANT_PROFILE
+
+T = TypeVar("T")
+
+
+def options_from_args(cls: type[T], args: argparse.Namespace, **values: Any) -> T:
+    """The options dataclass ``cls`` of a command from its parsed command line: every field of ``cls``
+    that is an option of the same name (an attribute of ``args``) takes its value; ``values`` give the
+    others (options spelled differently, derived values) and win over ``args``."""
+    from_args = {
+        f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if f.init and hasattr(args, f.name)
+    }
+    return cls(**{**from_args, **values})
 
 
 def _channel_spec_arg(text: str) -> str:

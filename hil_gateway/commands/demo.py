@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from hil_gateway.commands.common import add_duration_argument, add_plant_arguments
+from hil_gateway.commands.common import add_duration_argument, add_plant_arguments, options_from_args
 
 HELP = "end-to-end HIL run: gateway service + plant emulator + perception stand-in; report into --out"
 
@@ -76,20 +76,12 @@ def run(args: argparse.Namespace) -> int:
     from hil_gateway.hil.demo import DemoOptions, run_demo
     from hil_gateway.world.scenario import ScenarioError
 
-    opts = DemoOptions(
-        scenario=args.scenario,
-        out=args.out,
-        bus=args.bus,
-        channel=args.channel,
-        clock=args.clock,
-        duration_s=args.duration_s,
-        perception_latency_s=args.perception_latency_s,
-        perception_range_m=args.perception_range_m,
+    opts = options_from_args(
+        DemoOptions,
+        args,
         plots=not args.no_plots,
         trace=not args.no_trace,
         telemetry=not args.no_telemetry,
-        plant=args.plant,
-        seed=args.seed,
         zenoh_connect=list(args.zenoh_connect),
     )
     try:

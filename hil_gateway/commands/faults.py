@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from hil_gateway.commands.common import options_from_args
+
 HELP = "fault campaign: every fault of the matrix and a resume after each; DIR/faults.json and faults.md"
 
 
@@ -53,18 +55,7 @@ def run(args: argparse.Namespace) -> int:
         )
 
     try:
-        opts = CampaignOptions(
-            out=args.out,
-            faults=names,
-            scenario=args.scenario,
-            plant=args.plant,
-            seed=args.seed,
-            bus=args.bus,
-            channel=args.channel,
-            fault_at_s=args.fault_at_s,
-            settle_s=args.settle_s,
-            progress=progress,
-        )
+        opts = options_from_args(CampaignOptions, args, faults=names, progress=progress)
         rows = run_campaign(opts)
     except (ValueError, RuntimeError, OSError) as exc:
         print(f"hil-gateway faults: {exc}", file=sys.stderr)

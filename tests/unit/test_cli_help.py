@@ -14,7 +14,8 @@ import pytest
 from hil_gateway import __version__
 from hil_gateway.cli import COMMANDS, build_parser, main
 from hil_gateway.commands import plant_side
-from hil_gateway.commands.common import channel_specs
+from hil_gateway.commands.common import channel_specs, options_from_args
+from hil_gateway.hil.faults import FAULT_NAMES, CampaignOptions
 from hil_gateway.traces.record import TraceRecorder
 from plant_emulator import cli as emulator_cli
 
@@ -194,3 +195,11 @@ def test_play_without_a_channel_is_a_clear_error(tmp_path, capsys):
     path.write_text("(1.0) can0 100#00\n")
     assert main(["play", str(path), "--bus", "virtual"]) == 2
     assert "--channel" in capsys.readouterr().err
+
+
+def test_options_from_args_takes_the_options_of_the_same_name_and_the_given_values():
+    args = build_parser().parse_args(["faults", "--out", "o", "--plant", "bitnaza", "--fault-at-s", "1.5"])
+    opts = options_from_args(CampaignOptions, args, faults=FAULT_NAMES[:1], seed=7)
+    assert opts.out == Path("o") and opts.plant == "bitnaza" and opts.fault_at_s == 1.5
+    assert opts.faults == FAULT_NAMES[:1] and opts.seed == 7  # the given values win over --seed's default
+    assert opts.tail_s == CampaignOptions().tail_s  # no such option: the dataclass default
