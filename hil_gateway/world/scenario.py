@@ -7,7 +7,7 @@ A scenario is a TOML file (schema: docs/scenarios.md); the shipped ones live in
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -46,16 +46,7 @@ class WorldObstacle:
 
     def event(self, stamp_s: float) -> ObstacleEvent:
         """This obstacle as perception would report it at ``stamp_s``."""
-        return ObstacleEvent(
-            id=self.id,
-            stamp_s=stamp_s,
-            s_m=self.s_m,
-            lateral_m=self.lateral_m,
-            width_m=self.width_m,
-            height_m=self.height_m,
-            length_m=self.length_m,
-            kind=self.kind,
-        )
+        return ObstacleEvent(stamp_s=stamp_s, **asdict(self))  # its fields are all the event's
 
 
 @dataclass(frozen=True)
