@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 from hil_gateway.can.cia402 import Cia402State, EmcyCode, ModeOfOperation, NmtState
+from hil_gateway.tomlconf import Checks
 from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine, SyncRpdoNode
 
 
@@ -41,22 +42,13 @@ class DriveConfig:
     torque_ripple_per_rev: int = 1
 
     def __post_init__(self) -> None:
-        if not self.max_torque_nm > 0:
-            raise ValueError(f"max_torque_nm must be > 0, got {self.max_torque_nm}")
-        if not self.torque_rate_limit_nm_per_s > 0:
-            raise ValueError(f"torque_rate_limit_nm_per_s must be > 0, got {self.torque_rate_limit_nm_per_s}")
-        if self.encoder_counts_per_rev < 1:
-            raise ValueError(f"encoder_counts_per_rev must be >= 1, got {self.encoder_counts_per_rev}")
-        if not self.gear_ratio > 0:
-            raise ValueError(f"gear_ratio must be > 0, got {self.gear_ratio}")
-        if not self.rpdo_timeout_s > 0:
-            raise ValueError(f"rpdo_timeout_s must be > 0, got {self.rpdo_timeout_s}")
-        if not self.torque_time_constant_s >= 0:
-            raise ValueError(f"torque_time_constant_s must be >= 0, got {self.torque_time_constant_s}")
-        if not 0 <= self.torque_ripple_fraction < 1:
-            raise ValueError(f"torque_ripple_fraction must be in [0, 1), got {self.torque_ripple_fraction}")
-        if self.torque_ripple_per_rev < 1:
-            raise ValueError(f"torque_ripple_per_rev must be >= 1, got {self.torque_ripple_per_rev}")
+        c = Checks("drive")
+        for name in ("max_torque_nm", "torque_rate_limit_nm_per_s", "gear_ratio", "rpdo_timeout_s"):
+            c.check_number(name, getattr(self, name), gt=0.0, finite=False)
+        c.check_integer("encoder_counts_per_rev", self.encoder_counts_per_rev, ge=1)
+        c.check_number("torque_time_constant_s", self.torque_time_constant_s, ge=0.0, finite=False)
+        c.check_number("torque_ripple_fraction", self.torque_ripple_fraction, ge=0.0, lt=1.0)
+        c.check_integer("torque_ripple_per_rev", self.torque_ripple_per_rev, ge=1)
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from hil_gateway.tomlconf import Checks
 from hil_gateway.world.geodesy import EnuOrigin, enu_to_geodetic
 
 # NovAtel OEM7 enumerations (OEM7 Commands and Logs Reference Manual, "INS status", "position type")
@@ -56,10 +57,9 @@ class InsErrors:
     heading_correlation_s: float = 0.0
 
     def __post_init__(self) -> None:
+        c = Checks("ins")
         for f in fields(self):
-            v = getattr(self, f.name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"ins.{f.name} must be >= 0, got {v}")
+            c.check_number(f.name, getattr(self, f.name), ge=0.0)
 
 
 @dataclass(frozen=True)
@@ -86,10 +86,9 @@ class InsConfig:
     position_type: int = POS_TYPE_INS_RTKFIXED
 
     def __post_init__(self) -> None:
+        c = Checks("ins")
         for name in ("inspvacmp_rate_hz", "position_rapid_rate_hz", "cog_sog_rate_hz"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"ins.{name} must be >= 0 Hz, got {v}")
+            c.check_number(name, getattr(self, name), ge=0.0, note="Hz")
 
 
 @dataclass(frozen=True)
