@@ -140,3 +140,16 @@ def test_plant_models_apply_the_profile_and_the_precedence_of_the_encoder():
     assert s["ins_heading_noise_deg"] == pytest.approx(0.05)
     with pytest.raises(ValueError, match="seed"):
         plant_models(PARAMS, b, -1, can_cfg, ORIGIN)
+
+
+def test_non_zero_emulator_ins_figures_replace_the_profiles():
+    b = load_plant_profile("bitnaza")
+    cfg = EmulatorConfig(ins_position_noise_m=0.5, ins_attitude_noise_rad=math.radians(0.2))
+    m = plant_models(PARAMS, b, 0, load_can_config(), ORIGIN, cfg)
+    e = m.ins.errors
+    assert e.position_rms_m == 0.5 and e.velocity_rms_mps == b.ins.velocity_rms_mps  # zero: the profile's
+    assert e.roll_pitch_rms_rad == e.heading_rms_rad == math.radians(0.2)
+    assert e.latency_s == b.ins.latency_s and e.position_correlation_s == b.ins.position_correlation_s
+    summary = m.summary()
+    assert summary["ins_position_noise_m"] == 0.5
+    assert summary["ins_heading_noise_deg"] == pytest.approx(0.2)
