@@ -9,6 +9,7 @@ import pytest
 from hil_gateway.can.config import load_can_config
 from hil_gateway.model.params import load_robot_params
 from hil_gateway.world.geodesy import EnuOrigin
+from plant_emulator.config import EmulatorConfig
 from plant_emulator.devices import plant_models
 from plant_emulator.profile import (
     DEFAULT_PLANT_PROFILE,
@@ -120,15 +121,15 @@ def test_plant_models_apply_the_profile_and_the_precedence_of_the_encoder():
     can_cfg = load_can_config()
     ideal = plant_models(PARAMS, load_plant_profile("ideal"), 0, can_cfg, ORIGIN)
     assert ideal.drive.encoder_counts_per_rev == can_cfg.drives.encoder_increments_per_rev
-    assert ideal.drive.torque_time_constant_s == 0.0 and ideal.ins.latency_s == 0.0
-    assert ideal.ins.position_noise_m == 0.0 and ideal.params is PARAMS
+    assert ideal.drive.torque_time_constant_s == 0.0 and ideal.ins.errors.latency_s == 0.0
+    assert ideal.ins.errors.position_rms_m == 0.0 and ideal.params is PARAMS
     b = load_plant_profile("bitnaza")
     m = plant_models(PARAMS, b, 3, can_cfg, ORIGIN)
     assert m.drive.encoder_counts_per_rev == b.drive.encoder_counts_per_rev
     assert m.drive.torque_time_constant_s == b.drive.torque_time_constant_s
-    assert m.ins.latency_s == 0.02 and m.ins.seed == 3 and m.ins.heading_rms_rad == b.ins.heading_rms_rad
+    assert m.ins.errors == b.ins and m.ins.errors.latency_s == 0.02 and m.ins.seed == 3
     assert m.physics_options.cylinder_time_constant_s == b.cylinder.time_constant_s
-    explicit = plant_models(PARAMS, b, 0, can_cfg, ORIGIN, encoder_counts_per_rev=4096)
+    explicit = plant_models(PARAMS, b, 0, can_cfg, ORIGIN, EmulatorConfig(encoder_increments_per_rev=4096))
     assert explicit.drive.encoder_counts_per_rev == 4096  # an explicit [emulator] setting wins
     # the drives' ripple phases come from the seed: reproducible, and another seed gives others
     assert m.ripple_phases_rad == plant_models(PARAMS, b, 3, can_cfg, ORIGIN).ripple_phases_rad
@@ -139,3 +140,16 @@ def test_plant_models_apply_the_profile_and_the_precedence_of_the_encoder():
     assert s["ins_heading_noise_deg"] == pytest.approx(0.05)
     with pytest.raises(ValueError, match="seed"):
         plant_models(PARAMS, b, -1, can_cfg, ORIGIN)
+
+
+def test_non_zero_emulator_ins_figures_replace_the_profiles():
+    b = load_plant_profile("bitnaza")
+    cfg = EmulatorConfig(ins_position_noise_m=0.5, ins_attitude_noise_rad=math.radians(0.2))
+    m = plant_models(PARAMS, b, 0, load_can_config(), ORIGIN, cfg)
+    e = m.ins.errors
+    assert e.position_rms_m == 0.5 and e.velocity_rms_mps == b.ins.velocity_rms_mps  # zero: the profile's
+    assert e.roll_pitch_rms_rad == e.heading_rms_rad == math.radians(0.2)
+    assert e.latency_s == b.ins.latency_s and e.position_correlation_s == b.ins.position_correlation_s
+    summary = m.summary()
+    assert summary["ins_position_noise_m"] == 0.5
+    assert summary["ins_heading_noise_deg"] == pytest.approx(0.2)
