@@ -332,12 +332,15 @@ class RtiFunctions:
 
     - ``R`` (27, N): column k = [r_{k+1} (7): weighted residuals (outputs, slip beyond the dead band)
       at dU = 0; xz_{k+1} (10) = X_{k+1} + g_{k+1}; q_{k+1} (10) = dJ/dx / 2],
-    - ``G`` (10 nb + 10, N): column k = [vec(dx_{k+1}/dU) (10 x nb, column-major); g_{k+1}],
     - ``X`` (10, N+1): the linearisation points used (tail replaced if asked, x_1 from Newton on the
       first stage if that lowers its residual),
     - ``Mu`` (10, N): the merit's penalty weights (1.5 x the gap multiplier estimates from a backward
       adjoint pass, floored per state),
-    - ``M0`` (2, 1): cost and gap penalty at X.
+    - ``M0`` (2, 1): cost and gap penalty at X,
+    - then one output per chunk of stages (``chunks``: s0, s1, width w), (10 w + 10, s1 - s0): column
+      k - s0 = [vec(dx_{k+1}/dU) (10 x w, column-major: the chunk's w first inputs; the others do not
+      act yet); g_{k+1}]. Joining them into one padded (10 nb + 10, N) output cost more than all the
+      rest of the condensing (copies of 72k entries), so ``sensitivities`` gives numpy views of them.
 
     Condensing (forward, one accumulation over the stages in C, in chunks of CHUNK stages as wide as
     the input blocks acting in them; chunks beyond the cut only propagate g)::
@@ -346,7 +349,7 @@ class RtiFunctions:
 
     so that x_{k+1} = X_{k+1} + g_{k+1} + G_{k+1} dU (g: the Newton step on the gaps). The numpy side
     (``RtiSolver``) forms the Gauss-Newton rows from G (outputs always, slip rows only where the slip
-    leaves the dead band) and J'J, J'r with one BLAS call each.
+    leaves the dead band), one numpy call per chunk, and J'J, J'r with one BLAS call each.
 
     ``merit(X0, dX, alpha, Us, P, Xr, Wq, Ws, db, Mu)`` returns (5, 1) at X0 + alpha dX: the cost, the
     gap penalty sum mu'|G_k|, and for the plan checks the largest distance to the target, speed (body
@@ -410,6 +413,7 @@ class RtiFunctions:
         acc = ca.MX.zeros(N_X * N_U + N_X, 1)  # [vec(G) (10 x w); g]
         w_prev = N_U
         Gparts, Rparts = [], []
+        self.chunks: list[tuple[int, int, int]] = []
         # chunk widths rounded up to thirds of nb: fewer distinct step functions (the generated C and its
         # build time grow with each), for about 5 % more work than exact widths
         quantum = N_U * max(1, -(-Nc // 3))
@@ -435,10 +439,10 @@ class RtiFunctions:
             Ga, Ra = chunk(s0 < nem, acc, Dj)
             acc = Ga[:, -1]
             w_prev = w
-            pad = N_X * (nb - w)
-            Gparts.append(ca.vertcat(Ga[: N_X * w, :], ca.MX.zeros(pad, s1 - s0), Ga[N_X * w :, :]))
+            Gparts.append(Ga)  # an output of its own: padding and joining 72k entries cost more than the rest
             Rparts.append(Ra)
-        Gacc, Rout = ca.horzcat(*Gparts), ca.horzcat(*Rparts)
+            self.chunks.append((s0, s1, w))
+        Rout = ca.horzcat(*Rparts)
         Q = Rout[N_ROWS + N_X :, :]  # q_1..q_N
         rev = list(range(N - 1, -1, -1))
         Qb = ca.horzcat(ca.MX.zeros(N_X, 1), Q[:, : N - 1])  # q_i for stage i = 0..N-1 (q_0 = 0)
@@ -504,12 +508,35 @@ class RtiFunctions:
         )
         name = f"hil_rti_lin_{N}_{Nc}"
         lin = ca.Function(
-            name, [X, Us, P, Xr, Wq, Ws, dbm, tail, nem], [Rout, Gacc, Xu, Mu, ca.vertcat(J0, pen0)]
+            name, [X, Us, P, Xr, Wq, Ws, dbm, tail, nem], [Rout, Xu, Mu, ca.vertcat(J0, pen0), *Gparts]
         )
         self.lin_fn, self.build = compile_function(lin, model.compile)
         self.lin = BufferedFunction(self.lin_fn)
+        self.np_steps, self.nb = N, nb
         self.merit_fn, _ = compile_function(mer, model.compile)
         self.merit = BufferedFunction(self.merit_fn)
+
+    def sensitivities(self, chunks: list[np.ndarray], n_eff: int, nbe: int) -> list[tuple[int, np.ndarray]]:
+        """(s0, G) per chunk of ``lin``'s outputs that starts inside the cut horizon ``n_eff``: G a view
+        (k1 - s0, w, 10) with [k - s0, j, i] = dx_{k+1,i}/dU_j for the chunk's stages k < k1 = min(s1,
+        n_eff) and its first w = min(chunk width, nbe) inputs (the inputs beyond the width: 0)."""
+        out = []
+        for (s0, s1, w), Gc in zip(self.chunks, chunks, strict=True):
+            if s0 >= n_eff:
+                break
+            k1 = min(s1, n_eff)
+            out.append((s0, Gc.T[: k1 - s0, : N_X * w].reshape(k1 - s0, w, N_X)[:, :nbe, :]))
+        return out
+
+    def dense_sensitivities(self, chunks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """(G (N, nb, 10) with [k, j, i] = dx_{k+1,i}/dU_j, g (N, 10)) assembled from ``lin``'s chunk
+        outputs (tests and inspection; the solver reads the chunks)."""
+        G = np.zeros((self.np_steps, self.nb, N_X))
+        g = np.zeros((self.np_steps, N_X))
+        for (s0, s1, w), Gc in zip(self.chunks, chunks, strict=True):
+            G[s0:s1, :w] = Gc.T[:, : N_X * w].reshape(s1 - s0, w, N_X)
+            g[s0:s1] = Gc.T[:, N_X * w :]
+        return G, g
 
 
 class RtiSolver:
@@ -598,11 +625,11 @@ class RtiSolver:
         return w
 
     def _rows(self, ne: int, nbe: int) -> np.ndarray:
-        """A reused (3 ne, nbe) buffer for the output rows of the Gauss-Newton Jacobian (its contents
-        are overwritten by the next cycle's linearisation)."""
+        """A reused zeroed (ne, 3, nbe) buffer for the output rows of the Gauss-Newton Jacobian (the next
+        cycle's linearisation overwrites the columns of each stage's chunk; the others stay 0)."""
         buf = self._rows_cache.get((ne, nbe))
         if buf is None:
-            buf = self._rows_cache[ne, nbe] = np.empty((3 * ne, nbe))
+            buf = self._rows_cache[ne, nbe] = np.zeros((ne, 3, nbe))
         return buf
 
     def _make_weights(self, ne: int) -> tuple[np.ndarray, np.ndarray]:
@@ -722,33 +749,42 @@ class RtiSolver:
     def _linearise(self, data: StageData, Ubar: np.ndarray, Xbar: np.ndarray, tail: bool):
         """One call of the compiled linearisation and condensing; the Gauss-Newton rows in numpy.
 
-        Returns (Xlin (N+1, 10) the points used, Xz = Xlin + g, Gv (ne, nb, 10) view with [k, j, i] =
-        dx_{k+1,i}/dU_j, Ja (rows, nbe), ra (rows,), Mu (10, N), M0 (2, 1)).
+        Returns (Xlin (N+1, 10) the points used, Xz = Xlin + g, Gs the sensitivities of the stages
+        inside the cut (``RtiFunctions.sensitivities``), Ja (rows, nbe), ra (rows,), Mu (10, N),
+        M0 (2, 1)).
         """
-        cfg, idx, nb = self.cfg, self.idx, self.nb
+        cfg, idx = self.cfg, self.idx
         ne = data.n_eff
         nbe = int(idx[ne - 1] + 1) * N_U
         Xlin = Xbar.copy()
         Xlin[0] = data.x0
         Wq, Ws = self._weights(ne)
-        Ro, Go, Xu, Mu, M0 = self.fns.lin.call(
+        Ro, Xu, Mu, M0, *Gc = self.fns.lin.call(
             Xlin.T, Ubar[idx].T, data.p.T, data.x_ref[1:].T, Wq, Ws, data.band_mps(cfg), float(tail), ne
         )
         Xlin = Xu.T.copy()
         Xz = np.vstack([Xlin[:1], Ro[N_ROWS : N_ROWS + N_X, :].T])  # X + g (dU = 0)
-        Gv = Go.T[:ne, : N_X * nb].reshape(ne, nb, N_X)
+        Gs = self.fns.sensitivities(Gc, ne, nbe)
         # Gauss-Newton rows: the outputs (weighted G rows), and the slip rows outside the dead band only
-        Ja = self._rows(ne, nbe)
-        np.multiply(Wq[:, :ne].T[:, :, None], Gv[:, :nbe, :3].transpose(0, 2, 1), out=Ja.reshape(ne, 3, nbe))
+        J3 = self._rows(ne, nbe)  # (ne, 3, nbe); the columns a chunk does not reach stay 0
+        for s0, G in Gs:
+            k1, w = s0 + G.shape[0], G.shape[1]
+            np.multiply(Wq[:, s0:k1].T[:, :, None], G[:, :, :3].transpose(0, 2, 1), out=J3[s0:k1, :, :w])
+        Ja = J3.reshape(3 * ne, nbe)
         ra = Ro[:3, :ne].T.reshape(-1)
         rs = Ro[3:N_ROWS, :ne]
         wheel, ks = np.nonzero(rs)
         if len(ks):
             C = slip_velocity_rows(data.p[ks], self.model.params)[np.arange(len(ks)), wheel]  # (n, 10)
-            Js = Ws[0, ks, None] * np.einsum("ni,nji->nj", C, Gv[ks, :nbe, :])
+            Js = np.zeros((len(ks), nbe))
+            for s0, G in Gs:
+                sel = np.nonzero((ks >= s0) & (ks < s0 + G.shape[0]))[0]
+                if len(sel):
+                    kk = ks[sel]
+                    Js[sel, : G.shape[1]] = Ws[0, kk, None] * np.einsum("ni,nji->nj", C[sel], G[kk - s0])
             Ja = np.vstack([Ja, Js])
             ra = np.concatenate([ra, rs[wheel, ks]])
-        return Xlin, Xz, Gv, Ja, ra, Mu.copy(), M0.copy()
+        return Xlin, Xz, Gs, Ja, ra, Mu.copy(), M0.copy()
 
     def _hessian(self, data: StageData, Ubar: np.ndarray, Ja: np.ndarray, ra: np.ndarray):
         """(H, grad) of the condensed QP 1/2 dU' H dU + grad' dU (half the cost's quadratic model)."""
@@ -783,7 +819,7 @@ class RtiSolver:
         info: dict = {"safeguard": {}}
         sg = info["safeguard"]
         t0 = time.perf_counter()
-        Xlin, Xz, Gv, Ja, ra, Mu, M0 = self._linearise(data, Ubar, Xbar, tail)
+        Xlin, Xz, Gs, Ja, ra, Mu, M0 = self._linearise(data, Ubar, Xbar, tail)
         t1 = time.perf_counter()
         H, grad = self._hessian(data, Ubar, Ja, ra)
         if not (np.all(np.isfinite(H)) and np.all(np.isfinite(grad)) and np.all(np.isfinite(Xz))):
@@ -803,7 +839,8 @@ class RtiSolver:
         dU[:nbe] = dUe
         dX = np.zeros_like(Xlin)
         dX[1:] = Xz[1:] - Xlin[1:]
-        dX[1 : ne + 1] += dUe @ Gv[:, :nbe, :]  # (ne, 10): G_k dU, one stacked BLAS call
+        for s0, G in Gs:  # + G_k dU, one stacked matmul per chunk
+            dX[1 + s0 : 1 + s0 + G.shape[0]] += dUe[: G.shape[1]] @ G
         # ---- safeguard: Armijo backtracking on phi = J + sum mu |G| ----------------------------------
         alpha = 1.0
         if cfg.line_search:

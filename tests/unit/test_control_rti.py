@@ -105,7 +105,6 @@ def test_compiled_condensing_equals_a_numpy_reference_on_a_random_problem():
     model = PredictionModel(PARAMS, "dry_asphalt", cfg)
     fns = RtiFunctions(model, cfg)
     N, Nc, idx = cfg.np_steps, cfg.nc_steps, block_index(cfg)
-    nb = Nc * N_U
     rng = np.random.default_rng(0)
     x0 = rolling_state(1.0, PARAMS)
     X = np.array([x0 + 0.02 * k * np.eye(N_X)[0] for k in range(N + 1)]) + rng.normal(0, 0.01, (N + 1, N_X))
@@ -118,16 +117,16 @@ def test_compiled_condensing_equals_a_numpy_reference_on_a_random_problem():
     Ws = rng.uniform(1, 100, (1, N))
     db = 0.005
     # tail 0; the first-stage Newton replaces X[1] only if it lowers the residual: use the node it uses
-    Ro, Go, Xu, Mu, _ = (a.copy() for a in fns.lin.call(X.T, U[idx].T, P.T, Xr.T, Wq, Ws, db, 0.0, N))
+    Ro, Xu, Mu, _, *chunks = (a.copy() for a in fns.lin.call(X.T, U[idx].T, P.T, Xr.T, Wq, Ws, db, 0.0, N))
     Xused = Xu.T
     np.testing.assert_array_equal(Xused[2:], X[2:])
     J, r, Xz, G, g, nu = _reference_condensing(model, cfg, Xused, U, P, Xr, Wq, Ws, db)
     assert np.count_nonzero(r.reshape(N, N_ROWS)[:, 3:]) > 0  # slip rows active somewhere
     np.testing.assert_allclose(Ro[:N_ROWS].T.reshape(-1), r, atol=1e-9 * np.max(np.abs(r)))
     np.testing.assert_allclose(Ro[N_ROWS : N_ROWS + N_X].T, Xz[1:], atol=1e-9)
-    Gc = Go.T[:, : N_X * nb].reshape(N, nb, N_X).transpose(0, 2, 1)
-    np.testing.assert_allclose(Gc, G[1:], atol=1e-9 * np.max(np.abs(G)))
-    np.testing.assert_allclose(Go[N_X * nb :].T, g[1:], atol=1e-9)
+    Gd, gd = fns.dense_sensitivities(chunks)
+    np.testing.assert_allclose(Gd.transpose(0, 2, 1), G[1:], atol=1e-9 * np.max(np.abs(G)))
+    np.testing.assert_allclose(gd, g[1:], atol=1e-9)
     mu_ref = cfg.merit_multiplier_factor * 2.0 * np.abs(nu.T) + (cfg.merit_gap_weight / model.scales)[:, None]
     np.testing.assert_allclose(Mu, mu_ref, rtol=1e-8, atol=1e-9)
     # and the QP the solver assembles (its own weights, u_prev given) equals the reference condensed QP
@@ -149,6 +148,21 @@ def test_compiled_condensing_equals_a_numpy_reference_on_a_random_problem():
     gu[:N_U] -= wdu * u_prev
     np.testing.assert_allclose(H, J.T @ J + Hu, rtol=1e-9, atol=1e-9 * np.max(np.abs(H)))
     np.testing.assert_allclose(grad, J.T @ r + gu, rtol=1e-9, atol=1e-9 * np.max(np.abs(grad)))
+    # a cut horizon inside a chunk: only the first ne stages and the blocks acting in them count
+    ne = 13
+    nbe = int(idx[ne - 1] + 1) * N_U
+    data = StageData(x0=Xs[0], x_ref=x_ref, p=P, n_eff=ne, u_prev=u_prev)
+    H, grad, Xlin = solver.condensed_qp(data, U, Xs)
+    Wq3, Ws3 = solver._weights(ne)
+    J, r, *_ = _reference_condensing(model, cfg, Xlin, U, P, Xr, Wq3, Ws3, cfg.slip_deadband_mps)
+    assert np.count_nonzero(r.reshape(N, N_ROWS)[:ne, 3:]) > 0
+    assert not np.any(J[:, nbe:])  # no output of the first ne stages depends on the later blocks
+    Hc = solver._input_hessian(nbe, ne, True)
+    gc = Hc @ U.reshape(-1)[:nbe]
+    gc[:N_U] -= wdu * u_prev
+    Jc = J[:, :nbe]
+    np.testing.assert_allclose(H, Jc.T @ Jc + Hc, rtol=1e-9, atol=1e-9 * np.max(np.abs(H)))
+    np.testing.assert_allclose(grad, Jc.T @ r + gc, rtol=1e-9, atol=1e-9 * np.max(np.abs(grad)))
 
 
 def test_safeguard_rejects_a_diverging_step_and_counts_it():
