@@ -513,20 +513,24 @@ class RtiFunctions:
         self.lin_fn, self.build = compile_function(lin, model.compile)
         self.lin = BufferedFunction(self.lin_fn)
         self.np_steps, self.nb = N, nb
+        self._views: dict[tuple[int, int], list[tuple[int, np.ndarray]]] = {}
         self.merit_fn, _ = compile_function(mer, model.compile)
         self.merit = BufferedFunction(self.merit_fn)
 
-    def sensitivities(self, chunks: list[np.ndarray], n_eff: int, nbe: int) -> list[tuple[int, np.ndarray]]:
-        """(s0, G) per chunk of ``lin``'s outputs that starts inside the cut horizon ``n_eff``: G a view
-        (k1 - s0, w, 10) with [k - s0, j, i] = dx_{k+1,i}/dU_j for the chunk's stages k < k1 = min(s1,
-        n_eff) and its first w = min(chunk width, nbe) inputs (the inputs beyond the width: 0)."""
-        out = []
-        for (s0, s1, w), Gc in zip(self.chunks, chunks, strict=True):
-            if s0 >= n_eff:
-                break
-            k1 = min(s1, n_eff)
-            out.append((s0, Gc.T[: k1 - s0, : N_X * w].reshape(k1 - s0, w, N_X)[:, :nbe, :]))
-        return out
+    def sensitivities(self, n_eff: int, nbe: int) -> list[tuple[int, np.ndarray]]:
+        """(s0, G) per chunk of the latest ``lin`` call's outputs that starts inside the cut horizon
+        ``n_eff``: G a view (k1 - s0, w, 10) with [k - s0, j, i] = dx_{k+1,i}/dU_j for the chunk's stages
+        k < k1 = min(s1, n_eff) and its first w = min(chunk width, nbe) inputs (the inputs beyond the
+        width: 0). Cached per (n_eff, nbe): the output buffers do not move."""
+        views = self._views.get((n_eff, nbe))
+        if views is None:
+            views = self._views[n_eff, nbe] = []
+            for (s0, s1, w), Gc in zip(self.chunks, self.lin.outputs[4:], strict=True):
+                if s0 >= n_eff:
+                    break
+                k1 = min(s1, n_eff)
+                views.append((s0, Gc.T[: k1 - s0, : N_X * w].reshape(k1 - s0, w, N_X)[:, :nbe, :]))
+        return views
 
     def dense_sensitivities(self, chunks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """(G (N, nb, 10) with [k, j, i] = dx_{k+1,i}/dU_j, g (N, 10)) assembled from ``lin``'s chunk
@@ -576,7 +580,7 @@ class RtiSolver:
         self._counts_cache: dict[int, np.ndarray] = {}
         self._weights_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._hess_cache: dict[tuple, np.ndarray] = {}
-        self._rows_cache: dict[tuple[int, int], np.ndarray] = {}
+        self._rows_cache: dict[tuple[int, int], tuple[np.ndarray, list]] = {}
         self._cost_growth_run = 0
         self._last_cost: float | None = None
         opts: dict = {"print_time": False}
@@ -624,13 +628,20 @@ class RtiSolver:
             w = self._weights_cache[ne] = self._make_weights(ne)
         return w
 
-    def _rows(self, ne: int, nbe: int) -> np.ndarray:
-        """A reused zeroed (ne, 3, nbe) buffer for the output rows of the Gauss-Newton Jacobian (the next
-        cycle's linearisation overwrites the columns of each stage's chunk; the others stay 0)."""
-        buf = self._rows_cache.get((ne, nbe))
-        if buf is None:
-            buf = self._rows_cache[ne, nbe] = np.zeros((ne, 3, nbe))
-        return buf
+    def _rows(self, ne: int, nbe: int) -> tuple[np.ndarray, list[tuple[np.ndarray, ...]]]:
+        """The output rows of the Gauss-Newton Jacobian: a reused zeroed (ne, 3, nbe) buffer and, per
+        chunk, the views (sqrt Q (k, 3, 1), dx_{k+1,:3}/dU (k, 3, w), the buffer's rows (k, 3, w)) whose
+        product each linearisation writes (the columns a chunk does not reach stay 0); cached per cut."""
+        rows = self._rows_cache.get((ne, nbe))
+        if rows is None:
+            buf = np.zeros((ne, 3, nbe))
+            Wq, _ = self._weights(ne)
+            plan = []
+            for s0, G in self.fns.sensitivities(ne, nbe):
+                k1, w = s0 + G.shape[0], G.shape[1]
+                plan.append((Wq[:, s0:k1].T[:, :, None], G[:, :, :3].transpose(0, 2, 1), buf[s0:k1, :, :w]))
+            rows = self._rows_cache[ne, nbe] = (buf, plan)
+        return rows
 
     def _make_weights(self, ne: int) -> tuple[np.ndarray, np.ndarray]:
         N = self.cfg.np_steps
@@ -759,17 +770,16 @@ class RtiSolver:
         Xlin = Xbar.copy()
         Xlin[0] = data.x0
         Wq, Ws = self._weights(ne)
-        Ro, Xu, Mu, M0, *Gc = self.fns.lin.call(
+        Ro, Xu, Mu, M0, *_ = self.fns.lin.call(
             Xlin.T, Ubar[idx].T, data.p.T, data.x_ref[1:].T, Wq, Ws, data.band_mps(cfg), float(tail), ne
         )
         Xlin = Xu.T.copy()
         Xz = np.vstack([Xlin[:1], Ro[N_ROWS : N_ROWS + N_X, :].T])  # X + g (dU = 0)
-        Gs = self.fns.sensitivities(Gc, ne, nbe)
+        Gs = self.fns.sensitivities(ne, nbe)
         # Gauss-Newton rows: the outputs (weighted G rows), and the slip rows outside the dead band only
-        J3 = self._rows(ne, nbe)  # (ne, 3, nbe); the columns a chunk does not reach stay 0
-        for s0, G in Gs:
-            k1, w = s0 + G.shape[0], G.shape[1]
-            np.multiply(Wq[:, s0:k1].T[:, :, None], G[:, :, :3].transpose(0, 2, 1), out=J3[s0:k1, :, :w])
+        J3, plan = self._rows(ne, nbe)
+        for wq, g3, out in plan:
+            np.multiply(wq, g3, out=out)
         Ja = J3.reshape(3 * ne, nbe)
         ra = Ro[:3, :ne].T.reshape(-1)
         rs = Ro[3:N_ROWS, :ne]
