@@ -10,7 +10,7 @@ import numpy as np
 
 from hil_gateway.control.types import ControlCommand
 from hil_gateway.model.params import RobotParams
-from hil_gateway.model.stewart import LegGeometry, LegPose, leg_geometries, leg_ik
+from hil_gateway.model.stewart import LegGeometry, LegKinematicsError, LegPose, LegsIkSolver, leg_geometries
 
 
 class LegTargets:
@@ -19,6 +19,7 @@ class LegTargets:
     def __init__(self, params: RobotParams):
         self.params = params
         self.geoms: tuple[LegGeometry, ...] = leg_geometries(params)
+        self._ik = LegsIkSolver(self.geoms)
 
     def poses(self, cmd: ControlCommand) -> list[LegPose]:
         """The four leg poses the command asks for."""
@@ -29,5 +30,9 @@ class LegTargets:
         ]
 
     def elongations(self, cmd: ControlCommand) -> np.ndarray:
-        """(4, 6) cylinder elongations, m (relative to the nominal-pose lengths)."""
-        return np.array([leg_ik(pose, g) for pose, g in zip(self.poses(cmd), self.geoms, strict=True)])
+        """(4, 6) cylinder elongations, m (relative to the nominal-pose lengths): ``leg_ik`` of each leg;
+        LegKinematicsError on a non-finite pose."""
+        out = self._ik.elongations(self.poses(cmd)).copy()
+        if not np.all(np.isfinite(out)):
+            raise LegKinematicsError(f"non-finite leg pose in {self.poses(cmd)}")
+        return out

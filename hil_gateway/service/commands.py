@@ -17,7 +17,7 @@ import numpy as np
 
 from hil_gateway.can.buses import BusSet
 from hil_gateway.control.types import ControlCommand
-from hil_gateway.model.stewart import LegGeometry, LegPose, clip_to_stroke, leg_ik
+from hil_gateway.model.stewart import LegGeometry, LegPose, LegsIkSolver
 from hil_gateway.service.cia402_master import Cia402Master
 
 # controller behaviour name -> GATEWAY_STATUS Behaviour (docs/can-interface.md; the frame has fewer names,
@@ -82,6 +82,7 @@ class CommandSender:
         self.master = master
         self.buses = buses
         self.geoms = geoms
+        self._ik = LegsIkSolver(geoms)
         self.d0 = float(track_nominal_m)
         self.cyl_target_m: np.ndarray | None = None
         self.errors: Counter = Counter()
@@ -92,14 +93,17 @@ class CommandSender:
 
         A leg whose pose is unreachable keeps its previous targets (or its measured positions)."""
         lateral = 0.5 * (float(cmd.track_m) - self.d0)
+        height = float(cmd.body_raise_m)
+        poses = [LegPose(lateral_m=lateral, height_m=height, yaw_rad=float(d)) for d in cmd.steering_rad[:4]]
         out = np.empty((4, 6))
+        try:
+            elong = self._ik.elongations(poses)
+        except Exception:  # noqa: BLE001 - a malformed command: every leg holds, as below
+            elong = np.full((4, 6), np.nan)
         for i, geom in enumerate(self.geoms):
-            pose = LegPose(
-                lateral_m=lateral, height_m=float(cmd.body_raise_m), yaw_rad=float(cmd.steering_rad[i])
-            )
-            try:
-                out[i] = clip_to_stroke(leg_ik(pose, geom), geom)
-            except Exception:  # noqa: BLE001 - unreachable pose: hold the previous targets for this leg
+            if np.all(np.isfinite(elong[i])):
+                out[i] = np.minimum(np.maximum(elong[i], geom.stroke_min_m), geom.stroke_max_m)
+            else:  # unreachable pose: hold the previous targets for this leg
                 self.errors["leg_ik"] += 1
                 prev = self.cyl_target_m
                 out[i] = prev[i] if prev is not None else cyl_pos_m[i]

@@ -13,6 +13,7 @@ from hil_gateway.model.stewart import (
     LegFkSolver,
     LegKinematicsError,
     LegPose,
+    LegsIkSolver,
     is_reachable,
     leg_fk,
     leg_geometries,
@@ -88,6 +89,21 @@ def test_compiled_fk_agrees_with_the_reference(leg):
         fk.solve(np.full(6, -5.0))
     with pytest.raises(LegKinematicsError, match="no convergence"):
         fk.solve(np.full(6, 0.9), max_iter=3)  # far outside the workspace: Newton cannot get there
+
+
+def test_compiled_ik_of_all_legs_agrees_with_the_reference():
+    """LegsIkSolver (the four legs in one CasADi call) gives leg_ik's elongations; a non-finite pose gives
+    a NaN row for its leg only."""
+    ik = LegsIkSolver(LEGS)
+    rng = np.random.default_rng(7)
+    lo, hi = [-0.05, 0, -0.6, -0.05, -0.1, -0.1], [0.25, 0.85, 0.6, 0.05, 0.1, 0.1]
+    for _ in range(30):
+        poses = [LegPose(*rng.uniform(lo, hi)) for _ in LEGS]
+        ref = np.array([leg_ik(p, g) for p, g in zip(poses, LEGS, strict=True)])
+        np.testing.assert_allclose(ik.elongations(poses), ref, rtol=0, atol=1e-13)
+    poses[2] = LegPose(yaw_rad=math.nan)
+    out = ik.elongations(poses)
+    assert np.all(np.isnan(out[2])) and np.all(np.isfinite(np.delete(out, 2, axis=0)))
 
 
 def test_lateral_is_outwards_for_both_sides():

@@ -474,3 +474,32 @@ def test_the_operator_tool_sends_with_its_sender_and_reports_the_outcome(capsys)
         close()
         link.close()
     assert gw.intake.command_log.by_sender == {"operator.test": 2}
+
+
+def test_a_leg_without_a_pose_holds_its_cylinder_targets_and_is_counted(rig):
+    gw, _plant, _ctrl, _sched = rig
+    sender = gw.commands
+
+    def cmd(steering):
+        return ControlCommand(
+            motor_torque_nm=np.zeros(4),
+            steering_rad=np.asarray(steering, float),
+            track_m=1.6,
+            body_raise_m=0.1,
+            gamma=1,
+            behaviour="widen",
+            solve_s=0.0,
+            solver_ok=True,
+            tracking_error=np.zeros(3),
+        )
+
+    measured = np.zeros((4, 6))
+    sender.plan(cmd([0.1, -0.1, 0.05, -0.05]), measured)
+    first = sender.cyl_target_m.copy()
+    assert np.all(np.isfinite(first)) and np.any(first != 0.0)
+    assert sender.errors["leg_ik"] == 0
+    sender.plan(cmd([0.0, math.nan, 0.0, 0.0]), measured)  # leg 2 has no pose: it holds
+    second = sender.cyl_target_m
+    np.testing.assert_array_equal(second[1], first[1])
+    assert not np.allclose(second[0], first[0])  # the other legs follow the new steering
+    assert sender.errors["leg_ik"] == 1
