@@ -13,9 +13,10 @@ and M_rr is an arrowhead matrix: a dense 3 x 3 body block, a diagonal wheel bloc
 back-substitutes the pose rows: about a fifth of the operations of CasADi's generic symbolic solve
 (a QR of the 7 x 7 block), and no square roots.
 
-Without pivoting: a wheel pivot 1 - h d(omega_dot_i)/d(omega_i) that is zero (a tire far beyond its
-friction peak on a long step) gives a non-finite result, which the RTI's checks report as a non-finite
-linearisation; the generic solve would return a finite but meaningless one.
+Without pivoting: the wheel pivot 1 - h d(omega_dot_i)/d(omega_i) crosses zero beyond the tire's friction
+peak at low speed, where the elimination loses digits (1e-6 relative at worst in a sweep of such states,
+docs/controller.md "Solvers"); an exactly zero pivot gives a non-finite result, which the RTI's checks
+report as a non-finite linearisation.
 """
 
 from __future__ import annotations

@@ -51,3 +51,31 @@ def test_a_matrix_without_the_structure_falls_back_to_the_generic_solve():
     Am = rng.normal(size=(N_X, N_X)) + 5.0 * np.eye(N_X)
     bv = rng.normal(size=N_X)
     np.testing.assert_allclose(np.asarray(f(Am, bv)).ravel(), np.linalg.solve(Am, bv), rtol=1e-10)
+
+
+@pytest.mark.parametrize("surface", ["dry_asphalt", "wet_asphalt"])
+def test_beyond_the_friction_peak_at_low_speed_the_structured_solve_stays_close(surface):
+    """Where the wheel pivot 1 - h d(omega_dot)/d(omega) crosses zero (large slip at low speed) the
+    elimination without pivoting loses digits but stays within 1e-5 of the generic solve."""
+    _, generic, structured = _systems(surface, 0.02)
+    pivots = _wheel_pivots(surface, 0.02)
+    r = PARAMS.wheel_radius_m
+    p = np.array([0.05, 0.05, 0.05, 0.05, PARAMS.track_nominal_m, 0.0])
+    u = np.zeros(N_U)
+    smallest = np.inf
+    for v in np.linspace(0.0, 0.7, 15):
+        for ratio in np.linspace(-1.0, 1.0, 41):
+            x = np.array([0, 0, 0, v, 0.01, 0.02, *(v * ratio / r * np.array([1, 1.01, 0.99, 1.02]))])
+            a, b = np.asarray(generic(x, u, p)), np.asarray(structured(x, u, p))
+            assert np.all(np.isfinite(b))
+            assert np.max(np.abs(a - b)) <= 1e-5 * np.max(np.abs(a))
+            smallest = min(smallest, float(np.min(np.abs(np.asarray(pivots(x, u, p))))))
+    assert smallest < 0.05  # the sweep does reach pivots near zero
+
+
+def _wheel_pivots(surface: str, h_s: float) -> ca.Function:
+    x = ca.SX.sym("x", N_X)
+    u = ca.SX.sym("u", N_U)
+    p = ca.SX.sym("p", N_P)
+    A = ca.jacobian(continuous_dynamics(x, u, p, PARAMS, surface, smooth=True), x)
+    return ca.Function("pivots", [x, u, p], [ca.vertcat(*[1.0 - h_s * A[i, i] for i in range(6, N_X)])])
