@@ -134,20 +134,23 @@ def leg_geometries(params: RobotParams) -> tuple[LegGeometry, LegGeometry, LegGe
 # ---- internals: pose vector q = [x, y, z, roll, pitch, yaw] of the platform in the leg frame --------
 
 
+def _pose_values(pose: LegPose, geom: LegGeometry) -> tuple[float, ...]:
+    """The pose vector's six values, unchecked."""
+    return (
+        pose.x_m,
+        geom.outward_sign * pose.lateral_m,
+        -geom.nominal_height_m - pose.height_m,
+        pose.roll_rad,
+        pose.pitch_rad,
+        pose.yaw_rad,
+    )
+
+
 def _pose_vector(pose: LegPose, geom: LegGeometry) -> np.ndarray:
     vals = (pose.x_m, pose.lateral_m, pose.height_m, pose.roll_rad, pose.pitch_rad, pose.yaw_rad)
     if not all(math.isfinite(v) for v in vals):
         raise LegKinematicsError(f"non-finite leg pose {pose}")
-    return np.array(
-        [
-            pose.x_m,
-            geom.outward_sign * pose.lateral_m,
-            -geom.nominal_height_m - pose.height_m,
-            pose.roll_rad,
-            pose.pitch_rad,
-            pose.yaw_rad,
-        ]
-    )
+    return np.array(_pose_values(pose, geom))
 
 
 def _pose_from_vector(q: np.ndarray, geom: LegGeometry) -> LegPose:
@@ -318,14 +321,7 @@ class LegsIkSolver:
         kept); the row of a pose with a non-finite field is NaN (``leg_ik`` raises on it)."""
         (qb,) = self._fn.inputs
         for i, (pose, geom) in enumerate(zip(poses, self.geoms, strict=True)):
-            qb[:, i] = (
-                pose.x_m,
-                geom.outward_sign * pose.lateral_m,
-                -geom.nominal_height_m - pose.height_m,
-                pose.roll_rad,
-                pose.pitch_rad,
-                pose.yaw_rad,
-            )
+            qb[:, i] = _pose_values(pose, geom)
         self._fn.evaluate()
         return self._fn.outputs[0].T
 
