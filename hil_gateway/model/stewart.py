@@ -306,7 +306,7 @@ def _newton_step_function(geom: LegGeometry) -> ca.Function:
 
 class LegsIkSolver:
     """``leg_ik`` of several legs (one geometry each) in one CasADi call through preallocated buffers:
-    about 5 us for the four legs against 30 us a leg in numpy; the elongations agree to rounding."""
+    about 6 us for the four legs against 30 us a leg in numpy; the elongations agree to rounding."""
 
     def __init__(self, geoms: Sequence[LegGeometry]) -> None:
         self.geoms = tuple(geoms)
@@ -407,8 +407,10 @@ def is_reachable(pose: LegPose, geom: LegGeometry) -> bool:
 
 
 def clip_to_stroke(elongations_m: np.ndarray, geom: LegGeometry) -> np.ndarray:
-    """Elongations clipped to the stroke limits."""
-    return np.clip(np.asarray(elongations_m, dtype=float), geom.stroke_min_m, geom.stroke_max_m)
+    """Elongations clipped to the stroke limits (np.minimum / np.maximum: np.clip without its dispatch)."""
+    return np.minimum(
+        np.maximum(np.asarray(elongations_m, dtype=float), geom.stroke_min_m), geom.stroke_max_m
+    )
 
 
 def _axis_limit(

@@ -17,7 +17,7 @@ import numpy as np
 
 from hil_gateway.can.buses import BusSet
 from hil_gateway.control.types import ControlCommand
-from hil_gateway.model.stewart import LegGeometry, LegPose, LegsIkSolver
+from hil_gateway.model.stewart import LegGeometry, LegPose, LegsIkSolver, clip_to_stroke
 from hil_gateway.service.cia402_master import Cia402Master
 
 # controller behaviour name -> GATEWAY_STATUS Behaviour (docs/can-interface.md; the frame has fewer names,
@@ -102,7 +102,7 @@ class CommandSender:
             elong = np.full((4, 6), np.nan)
         for i, geom in enumerate(self.geoms):
             if np.all(np.isfinite(elong[i])):
-                out[i] = np.minimum(np.maximum(elong[i], geom.stroke_min_m), geom.stroke_max_m)
+                out[i] = clip_to_stroke(elong[i], geom)
             else:  # unreachable pose: hold the previous targets for this leg
                 self.errors["leg_ik"] += 1
                 prev = self.cyl_target_m
