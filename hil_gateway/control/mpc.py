@@ -528,8 +528,8 @@ class RtiFunctions:
             for (s0, s1, w), Gc in zip(self.chunks, self.lin.outputs[4:], strict=True):
                 if s0 >= n_eff:
                     break
-                k1 = min(s1, n_eff)
-                views.append((s0, Gc.T[: k1 - s0, : N_X * w].reshape(k1 - s0, w, N_X)[:, :nbe, :]))
+                G, _ = _chunk_views(Gc, w)
+                views.append((s0, G[: min(s1, n_eff) - s0, :nbe, :]))
         return views
 
     def dense_sensitivities(self, chunks: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -538,9 +538,15 @@ class RtiFunctions:
         G = np.zeros((self.np_steps, self.nb, N_X))
         g = np.zeros((self.np_steps, N_X))
         for (s0, s1, w), Gc in zip(self.chunks, chunks, strict=True):
-            G[s0:s1, :w] = Gc.T[:, : N_X * w].reshape(s1 - s0, w, N_X)
-            g[s0:s1] = Gc.T[:, N_X * w :]
+            G[s0:s1, :w], g[s0:s1] = _chunk_views(Gc, w)
         return G, g
+
+
+def _chunk_views(Gc: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """Views of one chunk output of ``RtiFunctions.lin`` ((10 w + 10, stages), column-major blocks): G
+    (stages, w, 10) with [k, j, i] = dx_{k+1,i}/dU_j, and g (stages, 10)."""
+    rows = Gc.T
+    return rows[:, : N_X * w].reshape(rows.shape[0], w, N_X), rows[:, N_X * w :]
 
 
 class RtiSolver:
