@@ -16,7 +16,9 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import math
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +29,9 @@ from threadpoolctl import threadpool_info, threadpool_limits
 from hil_gateway.errors import ConfigError, HilError
 from hil_gateway.tomlconf import Table
 
+HARNESS_FIFO_PRIORITY = 50
+"""SCHED_FIFO priority the HIL harness gives the gateway's control thread in a realtime run (hil-gateway
+demo ``--rt-priority``), below the 80 of deploy/gateway.toml."""
 MCL_CURRENT = 1  # <sys/mman.h>
 MCL_FUTURE = 2
 
@@ -134,6 +139,13 @@ def set_affinity(cpus: Sequence[int]) -> KnobResult:
     return KnobResult("cpu_affinity", True, True, f"CPUs {sorted(os.sched_getaffinity(0))}")
 
 
+def set_normal_policy() -> None:
+    """Back to SCHED_OTHER for the calling thread (after :func:`set_fifo_priority`, e.g. when a demo run in
+    a test process ends); nothing where the system has no scheduling policies."""
+    if hasattr(os, "sched_setscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def lock_memory() -> KnobResult:
     """mlockall(MCL_CURRENT | MCL_FUTURE) through ctypes (needs CAP_IPC_LOCK or a large RLIMIT_MEMLOCK)."""
     try:
@@ -185,6 +197,23 @@ def apply_rt(cfg: RtConfig, include_gc: bool = False) -> RtReport:
     if cfg.required and report.failures:
         raise RtError("required real-time settings failed: " + "; ".join(r.line() for r in report.failures))
     return report
+
+
+def cpu_clock_step_s(max_wait_s: float = 0.05) -> float:
+    """The step of this thread's CPU-time clock, s, measured by spinning until it moves twice (at most
+    ``max_wait_s``; NaN if it did not move). About 1e-6 s on a normal kernel; 0.01 s in User-Mode Linux,
+    whose CPU clocks advance by whole 10 ms ticks: CPU times per 20 ms period read there are tick samples
+    (biased when the period is in phase with the tick), so the demo reports wall-time figures beside them.
+    """
+    steps: list[float] = []
+    t_end = time.perf_counter() + max_wait_s
+    last = time.thread_time()
+    while len(steps) < 2 and time.perf_counter() < t_end:
+        now = time.thread_time()
+        if now != last:
+            steps.append(now - last)
+            last = now
+    return max(steps) if len(steps) == 2 else math.nan
 
 
 NUMERIC_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")

@@ -87,7 +87,8 @@ def _libc() -> Any:
 class SocketcanBatch:
     """Batched send and receive on one python-can SocketCAN bus's socket (see the module docstring).
 
-    Counters: ``syscalls`` (system calls made), ``frames_in`` / ``frames_out``.
+    Counters: ``syscalls`` (system calls made), ``frames_in`` / ``frames_out``, and ``io_s``: wall time,
+    s, spent draining and sending (the system calls and the frames' packing; not the waits for a frame).
     """
 
     def __init__(self, bus: can.BusABC, libc: Any) -> None:
@@ -111,6 +112,7 @@ class SocketcanBatch:
         self.syscalls = 0
         self.frames_in = 0
         self.frames_out = 0
+        self.io_s = 0.0
 
     # ---- receive ----------------------------------------------------------------------------------
     def set_receive_buffer(self, size_bytes: int) -> int:
@@ -148,6 +150,13 @@ class SocketcanBatch:
 
     def drain(self) -> int:
         """Read every frame waiting on the socket (up to BATCH_FRAMES) with one recvmmsg; how many."""
+        t0 = time.perf_counter()
+        try:
+            return self._drain()
+        finally:
+            self.io_s += time.perf_counter() - t0
+
+    def _drain(self) -> int:
         for i in range(self._rx_used):  # recvmmsg wrote these: restore what it changed
             h = self._rx_hdrs[i].hdr
             h.controllen, h.flags = _CMSG_SPACE, 0
@@ -200,6 +209,13 @@ class SocketcanBatch:
     def send(self, msgs: list[can.Message]) -> int:
         """Send ``msgs`` in order with as few sendmmsg calls as the transmit queue allows; how many went
         out (a full queue is waited on for up to SEND_RETRY_S, then the rest is not sent)."""
+        t0 = time.perf_counter()
+        try:
+            return self._send(msgs)
+        finally:
+            self.io_s += time.perf_counter() - t0
+
+    def _send(self, msgs: list[can.Message]) -> int:
         frames = [build_can_frame(m) for m in msgs]
         if not frames:
             return 0

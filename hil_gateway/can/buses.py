@@ -263,15 +263,17 @@ class CanBuses:
             else:
                 time.sleep(POLL_PAUSE_S)
 
-    def io_stats(self) -> dict[str, int]:
-        """System calls and frames of the batched SocketCAN wires (hil_gateway.can.batch_io); zeros when
-        no wire is batched (other interfaces: python-can's own calls, not counted)."""
+    def io_stats(self) -> dict[str, float]:
+        """System calls, frames and I/O wall time (``io_s``, s) of the batched SocketCAN wires
+        (hil_gateway.can.batch_io); zeros when no wire is batched (other interfaces: python-can's own
+        calls, not counted)."""
         b = list(self._batch.values())
         return {
             "batched_wires": len(b),
             "syscalls": sum(x.syscalls for x in b),
             "frames_in": sum(x.frames_in for x in b),
             "frames_out": sum(x.frames_out for x in b),
+            "io_s": sum(x.io_s for x in b),
         }
 
     def shutdown(self) -> None:

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from hil_gateway.commands.common import add_duration_argument, add_plant_arguments, options_from_args
+from hil_gateway.rt import HARNESS_FIFO_PRIORITY
 
 HELP = "end-to-end HIL run: gateway service + plant emulator + perception stand-in; report into --out"
 
@@ -69,6 +70,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also connect the gateway's zenoh peer to ENDPOINT (repeatable), e.g. tcp/127.0.0.1:7447 of a "
         "zenoh-bridge-ros2dds to see the run as ROS 2 topics",
     )
+    parser.add_argument(
+        "--rt-priority",
+        type=int,
+        default=HARNESS_FIFO_PRIORITY,
+        metavar="N",
+        help=f"with --clock realtime: SCHED_FIFO priority 1..99 of the gateway's control thread (default "
+        f"{HARNESS_FIFO_PRIORITY}; the robot's deploy/gateway.toml [rt] gives 80; the plant side keeps "
+        "the normal policy; 0: SCHED_OTHER). Needs root or CAP_SYS_NICE; without, the run goes on and "
+        "metrics.json 'rt' says so",
+    )
     add_plant_arguments(parser)
 
 
@@ -83,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
         trace=not args.no_trace,
         telemetry=not args.no_telemetry,
         zenoh_connect=list(args.zenoh_connect),
+        rt_priority=args.rt_priority or None,
     )
     try:
         res = run_demo(opts)

@@ -44,7 +44,13 @@ from hil_gateway.hil.bus_plot import BusRecordLog, write_bus_plots
 from hil_gateway.hil.plant_side import DirectBuses, Fault, PlantReport, PlantSide
 from hil_gateway.hil.report import RunLog, completion_metrics, compute_metrics, write_metrics, write_plots
 from hil_gateway.model.params import load_robot_params
-from hil_gateway.rt import limit_numeric_threads
+from hil_gateway.rt import (
+    HARNESS_FIFO_PRIORITY,
+    cpu_clock_step_s,
+    limit_numeric_threads,
+    set_fifo_priority,
+    set_normal_policy,
+)
 from hil_gateway.service.config import ServiceConfig, load_service_config
 from hil_gateway.service.gateway import Gateway
 from hil_gateway.service.record import CycleRecord
@@ -95,6 +101,11 @@ class DemoOptions:
             cycle records (hil_gateway.traces.telemetry).
         zenoh_connect: zenoh endpoints the gateway's peer connects to besides its own loopback one, e.g.
             ``tcp/127.0.0.1:7447`` of a zenoh-bridge-ros2dds (the ROS 2 topics, docs/service.md).
+        rt_priority: realtime clock only: SCHED_FIFO priority of the gateway's control thread for the run
+            (None: SCHED_OTHER). As on the robot, where the gateway's thread has SCHED_FIFO
+            (deploy/gateway.toml ``[rt]``) and the plant is other hardware: the priority is set after the
+            plant side and the trace tap started, so they keep the normal policy and take the CPU the
+            gateway leaves. Without the privilege the run goes on; metrics.json ``rt`` says what happened.
     """
 
     scenario: str = "test4"
@@ -117,6 +128,7 @@ class DemoOptions:
     seed: int = 0
     telemetry: bool = True
     zenoh_connect: list[str] = field(default_factory=list)
+    rt_priority: int | None = HARNESS_FIFO_PRIORITY
 
 
 def free_tcp_port() -> int:
@@ -213,6 +225,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
     plant = load_plant_profile(opts.plant)  # a bad profile fails before anything starts
     if opts.seed < 0:
         raise ValueError(f"seed must be >= 0, got {opts.seed}")
+    if opts.rt_priority is not None and not 1 <= opts.rt_priority <= 99:
+        raise ValueError(f"rt_priority must be 1..99 or None, got {opts.rt_priority}")
     out = Path(opts.out)
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(opts.scenario)
@@ -393,8 +407,15 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 return True
             return g.mission_t_s >= duration - 1e-9
 
+        rt = {"sched_fifo": "off: lockstep" if opts.clock != "realtime" else "off: not asked for"}
+        rt["cpu_clock_step_ms"] = cpu_clock_step_s() * 1e3
+        if opts.clock == "realtime" and opts.rt_priority is not None:
+            rt["sched_fifo"] = set_fifo_priority(opts.rt_priority).line()
         cpu0 = time.process_time()
-        res = run_loop(gw, sched, done=done)
+        try:
+            res = run_loop(gw, sched, done=done)
+        finally:
+            set_normal_policy()
         run_cpu_s = time.process_time() - cpu0
         if telemetry is not None:
             telemetry.close()
@@ -452,8 +473,9 @@ def run_demo(opts: DemoOptions) -> DemoResult:
             "errors_measured_on": "plant" if true_pose else "estimate",
             "cycle_late_ms": {k: v for k, v in sched_stats.items() if k.startswith("late")},
             "cycle_busy_ms": {k: v for k, v in sched_stats.items() if k.startswith("busy")},
+            "rt": rt,
             "cpu_per_period_ms": _cpu_split(
-                res.cycles, run_cpu_s, plant_report, gw, cycle_log, side is not None
+                res.cycles, run_cpu_s, plant_report, gw, cycle_log, side is not None, sched_stats
             ),
             "feedback_to_command_ms": {
                 "p50": float(np.percentile(lat, 50)) if lat.size else None,
@@ -475,20 +497,36 @@ def run_demo(opts: DemoOptions) -> DemoResult:
 
 
 def _cpu_split(
-    periods: int, run_cpu_s: float, plant: PlantReport, gw: Gateway, cycle_log: CycleLog, embedded: bool
+    periods: int,
+    run_cpu_s: float,
+    plant: PlantReport,
+    gw: Gateway,
+    cycle_log: CycleLog,
+    embedded: bool,
+    sched_stats: dict[str, float],
 ) -> dict[str, Any]:
     """CPU time per control period, ms: the gateway process (of which the controller step), the plant
-    side, and the system calls of the batched SocketCAN wires per period, each side. On a robot PC with
-    a core per process, the gateway's figure is what its core must give each period."""
+    side, and the system calls and I/O wall time of the batched SocketCAN wires per period, each side;
+    and the gateway cycle's mean busy wall time. On a robot PC with a core per process, the gateway's
+    figure is what its core must give each period. Where the CPU clock ticks coarsely (metrics ``rt``
+    ``cpu_clock_step_ms``: 10 ms in User-Mode Linux) the CPU figures are tick samples; there the busy
+    wall time of a SCHED_FIFO gateway, which the plant cannot preempt, is its compute time."""
     n = max(periods, 1)
     plant_ms = plant.cpu_s * 1e3 / n if math.isfinite(plant.cpu_s) and plant.cpu_s > 0 else None
     # embedded: one process; lockstep counts the plant's pump apart, realtime cannot (its own thread)
     gw_ms = run_cpu_s * 1e3 / n - (plant_ms if embedded and plant_ms is not None else 0.0)
     solve = [s for s in cycle_log.solve_s if math.isfinite(s)]
     gw_io, plant_io = getattr(gw.buses, "io_stats", dict)(), plant.bus_io
+
+    def io_ms(io: dict) -> float | None:
+        return io.get("io_s", 0.0) * 1e3 / n if io.get("batched_wires") else None
+
     return {
         "periods": periods,
         "gateway_ms": gw_ms,
+        "gateway_busy_ms_mean": sched_stats.get("busy_ms_mean"),
+        "gateway_io_ms": io_ms(gw_io),
+        "plant_io_ms": io_ms(plant_io),
         "gateway_ms_includes_plant": embedded and plant_ms is None,
         "gateway_controller_step_ms_mean": 1e3 * float(np.mean(solve)) if solve else None,
         "plant_ms": plant_ms,

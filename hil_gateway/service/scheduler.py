@@ -73,7 +73,9 @@ class JitterStats:
         self.busy_s.append(busy_s)
 
     def summary(self) -> dict[str, float]:
-        """p50/p99 (newest JITTER_KEPT cycles) and max (every cycle) of lateness and busy time, in ms."""
+        """p50/p99 (newest JITTER_KEPT cycles) and max (every cycle) of lateness and busy time, in ms, and
+        the mean busy time (newest JITTER_KEPT cycles): a cycle's wall time from its start to the next wait,
+        which is its compute time where nothing preempts it (a SCHED_FIFO control thread)."""
         out: dict[str, float] = {}
         for name, ring in (("late", self.late_s), ("busy", self.busy_s)):
             if not len(ring):
@@ -82,6 +84,8 @@ class JitterStats:
             out[f"{name}_ms_p50"] = float(np.percentile(a, 50))
             out[f"{name}_ms_p99"] = float(np.percentile(a, 99))
             out[f"{name}_ms_max"] = float(ring.max * 1e3)
+            if name == "busy":
+                out["busy_ms_mean"] = float(np.mean(a))
         return out
 
 

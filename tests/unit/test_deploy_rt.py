@@ -95,3 +95,23 @@ def test_without_privileges_failures_are_reported_not_fatal_unless_required():
     assert not out["policy_fifo"] and out["vmlck_kb"] == 0
     out = _run_child({"sched_fifo_priority": 10, "required": True}, prefix)
     assert "required real-time settings failed" in out["error"] and "sched_fifo" in out["error"]
+
+
+def test_the_harness_priority_is_undone_and_the_cpu_clock_step_is_measured():
+    """set_fifo_priority then set_normal_policy leaves the thread at SCHED_OTHER (the demo does this after a
+    realtime run, so a test process is not left at SCHED_FIFO); cpu_clock_step_s sees the clock move."""
+    script = (
+        "import json, os, sys; sys.path.insert(0, sys.argv[1]);"
+        "from hil_gateway.rt import cpu_clock_step_s, set_fifo_priority, set_normal_policy;"
+        "r = set_fifo_priority(10); during = os.sched_getscheduler(0) == os.SCHED_FIFO;"
+        "set_normal_policy();"
+        "print(json.dumps({'ok': r.ok, 'during': during, 'after': os.sched_getscheduler(0) == os.SCHED_OTHER,"
+        "'step': cpu_clock_step_s()}))"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", script, str(ROOT)], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["during"] == out["ok"] and out["after"]
+    assert 0.0 < out["step"] < 0.05

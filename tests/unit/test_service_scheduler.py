@@ -62,3 +62,13 @@ def test_jitter_stats_keep_a_bounded_ring_and_the_overall_max():
     assert len(st.late_s) == JITTER_KEPT
     s = st.summary()
     assert s["late_ms_max"] == 500.0 and s["late_ms_p50"] == 1.0
+
+
+def test_jitter_stats_give_the_mean_busy_time():
+    from hil_gateway.service.scheduler import JitterStats
+
+    st = JitterStats()
+    for busy in (1e-3, 2e-3, 6e-3):
+        st.add_busy(busy)
+    s = st.summary()
+    assert abs(s["busy_ms_mean"] - 3.0) < 1e-12 and s["busy_ms_p50"] == 2.0 and s["busy_ms_max"] == 6.0

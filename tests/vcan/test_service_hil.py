@@ -234,3 +234,23 @@ def test_a_separate_zenoh_client_publishes_an_obstacle_and_the_service_reacts(tm
     assert res.metrics["gamma_active_s"] > 0.0
     assert "gamma 1" in out["stdout"]
     assert math.isfinite(res.metrics["max_abs_error_y_m"])
+
+
+def test_realtime_run_gives_the_gateway_sched_fifo_and_splits_its_time(tmp_path, vcan0):
+    """Realtime over SocketCAN (the plant a separate process): the gateway's control thread runs at the
+    harness's SCHED_FIFO priority for the run and is back at SCHED_OTHER after it; metrics.json gives the
+    per-period split (busy wall time, frame I/O, system calls) and the CPU clock's step. No timing asserts:
+    the figures are reported (docs/performance.md)."""
+    import os
+
+    from hil_gateway.rt import HARNESS_FIFO_PRIORITY
+
+    res = _demo(tmp_path, vcan0, "test1", clock="realtime", duration_s=4.0, plots=False, telemetry=False)
+    m = res.metrics
+    assert m["clock"] == "realtime" and m["cycles"] >= 150 and m["safe_stops"] == 0 and m["collisions"] == 0
+    assert m["rt"]["sched_fifo"] == f"rt sched_fifo: ok: SCHED_FIFO priority {HARNESS_FIFO_PRIORITY}"
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER
+    cpu = m["cpu_per_period_ms"]
+    assert 0 < cpu["gateway_io_ms"] < cpu["gateway_busy_ms_mean"] < 20.0
+    assert cpu["plant_io_ms"] > 0 and cpu["gateway_syscalls_per_period"] > 0
+    assert m["rt"]["cpu_clock_step_ms"] > 0
