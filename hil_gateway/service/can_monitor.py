@@ -7,9 +7,13 @@ kind                   what
 =====================  ===========================================================================
 ``duplicate_producer`` two or more frames of the same TPDO (drive status / motion, cylinder status)
                        in one control period (counted): a second node (or a spoofer) produces that
-                       COB-ID. The cause: more frames of the stream than SYNCs sent, by
-                       ``duplicate_limit`` or more, within ``duplicate_window_s``: a producer answers
-                       each SYNC once, so a late answer bunched with the next one is no excess
+                       COB-ID. The cause: ``duplicate_limit`` or more frames of the stream within
+                       ``duplicate_window_s`` that answer no SYNC. A producer answers each SYNC once,
+                       so each SYNC sent is owed one frame; a frame pays one owed SYNC, and a frame
+                       when none is owed is an extra. Late answers (a stalled node, a loaded bus)
+                       bunched with later ones pay what was owed and are no extra. What a stream
+                       may be owed is capped at ``duplicate_credit_max`` SYNCs, so a silent stream
+                       earns no more credit against a later spoofer
 ``foreign_nmt``        an NMT command frame: the gateway is the only NMT master, and it never
                        receives its own frames
 ``foreign_master``     SYNC, drive / cylinder RPDOs or the GATEWAY_STATUS frame from someone else, or
@@ -38,7 +42,9 @@ FOREIGN_MASTER_KINDS = ("sync", "drive_command", "cylinder_command", "gateway_st
 MAX_KEYS = 512  # distinct (node, code) keys counted; beyond, EMCY frames are counted under (node, -1)
 KEPT = 64  # newest NMT / foreign-master / duplicate events kept in full
 EMCY_KEPT = 256  # newest EMCY frames kept in full; every one is counted per (device, code)
-MAX_WINDOW = 512  # duplicate rule: newest frame / SYNC times kept per stream (a 1 s window at 50 Hz is 50)
+MAX_WINDOW = (
+    512  # duplicate rule: times of the newest extra frames kept per stream (50 a 1 s window at 50 Hz)
+)
 
 
 def tpdo_stream(kind: str, device: str) -> str | None:
@@ -60,10 +66,12 @@ class CanMonitorConfig:
         duplicate_producer, foreign_nmt, foreign_master, emcy: reaction to that kind (module docstring).
             Defaults: safe_stop for the three that mean someone else drives or impersonates a node on
             the bus, count for EMCY (a node's fault already stops the robot through its statusword).
-        duplicate_limit: frames of one stream beyond the SYNCs sent, within ``duplicate_window_s``, that
-            make the duplicate_producer cause (a spoofer answering every SYNC: detected after this many
-            periods; in realtime a late answer only shifts a frame between periods).
+        duplicate_limit: extra frames of one stream (frames when no SYNC is owed), within
+            ``duplicate_window_s``, that make the duplicate_producer cause (a spoofer answering every
+            SYNC of a stream that answers on time: detected after this many periods).
         duplicate_window_s: the window of that rule, s.
+        duplicate_credit_max: at most this many SYNCs a stream may be owed (answers up to this many
+            periods late are late, not extra; a stream silent for longer earns no more credit).
     """
 
     duplicate_producer: str = "safe_stop"
@@ -72,6 +80,7 @@ class CanMonitorConfig:
     emcy: str = "count"
     duplicate_limit: int = 3
     duplicate_window_s: float = 1.0
+    duplicate_credit_max: int = 10
 
     def __post_init__(self) -> None:
         for kind in KINDS:
@@ -83,6 +92,8 @@ class CanMonitorConfig:
             raise ValueError("can_monitor: duplicate_limit must be an integer >= 1")
         if not (math.isfinite(self.duplicate_window_s) and 0 < self.duplicate_window_s <= 5.0):
             raise ValueError("can_monitor: duplicate_window_s must be in (0, 5] s")
+        if not (isinstance(self.duplicate_credit_max, int) and self.duplicate_credit_max >= 1):
+            raise ValueError("can_monitor: duplicate_credit_max must be an integer >= 1")
 
 
 @dataclass
@@ -105,17 +116,17 @@ class CanMonitor:
     emcy_counts: Counter = field(default_factory=Counter)
     events: deque = field(default_factory=lambda: deque(maxlen=KEPT))
     _period: Counter = field(default_factory=Counter)
-    _frames: dict[str, deque] = field(default_factory=dict)  # stream -> cycle clock of its newest frames
-    _syncs: deque = field(default_factory=lambda: deque(maxlen=MAX_WINDOW))
+    _syncs: int = 0  # SYNCs sent (periods started)
+    _owed: dict[str, tuple[int, int]] = field(default_factory=dict)  # stream -> (owed, at _syncs)
+    _extra: dict[str, deque] = field(default_factory=dict)  # stream -> cycle clock of its newest extras
     _now_causes: set[str] = field(default_factory=set)
-    _last_duplicate_s: dict[str, float] = field(default_factory=dict)  # stream -> newest period with 2+
 
     def start_period(self, now_s: float) -> None:
         """A new control period begins (``now_s``: its cycle clock, s; its SYNC follows): per-period counts
         and event causes restart."""
         self._period.clear()
         self._now_causes = set()
-        self._syncs.append(now_s)
+        self._syncs += 1
 
     def _react(self, kind: str, cause: str) -> None:
         if getattr(self.config, kind) == "safe_stop":
@@ -126,10 +137,9 @@ class CanMonitor:
         stream = tpdo_stream(kind, device)
         if stream is not None:
             self._period[stream] += 1
-            self._frames.setdefault(stream, deque(maxlen=MAX_WINDOW)).append(now_s)
+            self._pay(stream, now_s)
             if self._period[stream] >= 2:
                 self.duplicates[stream] += 1
-                self._last_duplicate_s[stream] = now_s
                 if self._period[stream] == 2:  # the first duplicate of this period
                     self.events.append((now_s, "duplicate_producer", stream))
         elif kind == "nmt":
@@ -155,28 +165,30 @@ class CanMonitor:
         """The safe-stop causes now (only kinds whose reaction is safe_stop)."""
         out = set(self._now_causes)
         if self.config.duplicate_producer == "safe_stop":
-            # a stream with at most one frame per period within the window has no excess (limit >= 1)
-            t0 = now_s - self.config.duplicate_window_s
-            for stream, t_dup in self._last_duplicate_s.items():
-                if t_dup > t0 and self.excess(stream, now_s) >= self.config.duplicate_limit:
+            for stream in self._extra:
+                if self.excess(stream, now_s) >= self.config.duplicate_limit:
                     out.add(f"can:duplicate_producer:{stream}")
         return sorted(out)
 
+    def _pay(self, stream: str, now_s: float) -> None:
+        """A frame of ``stream``: it pays one owed SYNC, or it is an extra (module docstring)."""
+        owed, at = self._owed.get(stream, (0, 0))
+        owed = min(owed + self._syncs - at, self.config.duplicate_credit_max)
+        if owed > 0:
+            owed -= 1
+        else:
+            self._extra.setdefault(stream, deque(maxlen=MAX_WINDOW)).append(now_s)
+        self._owed[stream] = (owed, self._syncs)
+
     def excess(self, stream: str, now_s: float) -> int:
-        """Frames of ``stream`` beyond the SYNCs sent, within the last ``duplicate_window_s`` and from the
-        period of the stream's oldest frame in it on (periods it did not answer give no credit)."""
+        """Extra frames of ``stream`` (no SYNC owed) within the last ``duplicate_window_s``."""
+        extra = self._extra.get(stream)
+        if not extra:
+            return 0
         t0 = now_s - self.config.duplicate_window_s
-        frames = self._frames.get(stream)
-        if not frames:
-            return 0
-        while frames and frames[0] <= t0:  # older than the window: never counted again
-            frames.popleft()
-        while self._syncs and self._syncs[0] <= t0 - 1e-9:  # only SYNCs from the oldest frame on count
-            self._syncs.popleft()
-        if not frames:
-            return 0
-        syncs = sum(1 for t in self._syncs if t >= frames[0] - 1e-9)
-        return len(frames) - syncs
+        while extra and extra[0] <= t0:  # older than the window: never counted again
+            extra.popleft()
+        return len(extra)
 
     def summary(self) -> dict[str, Any]:
         """Counts for the status message (bounded: per stream, per frame kind, per node)."""

@@ -285,13 +285,20 @@ GROUND_TRUTH = {"r": 0.6, "g": 0.6, "b": 0.6, "a": 0.4}
 PATH_COLOR = {"r": 0.2, "g": 0.6, "b": 1.0, "a": 1.0}
 
 
+CHUNK_BYTES = 64 << 10
+"""MCAP chunk size, bytes (the library's default is 1 MiB). A chunk is compressed (zstd) and indexed in one
+go, holding the GIL: measured on a Test 4 run's records, 1 MiB chunks made one record in ~500 take 9.8 ms
+to write (a 20 ms control thread of the same process waits that long for the GIL, three times as long in
+User-Mode Linux), 64 KiB chunks at most 1.3 ms, for a file 5 % larger."""
+
+
 class _McapFile:
     """An MCAP file being written: opened and started here, finished by ``close()`` (idempotent)."""
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._file = self.path.open("wb")
-        self._writer = Writer(self._file)
+        self._writer = Writer(self._file, chunk_size=CHUNK_BYTES)
         self._writer.start(profile="", library=f"hil-gateway {__version__}")
         self._closed = False
 

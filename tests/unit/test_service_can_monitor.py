@@ -29,6 +29,17 @@ def test_late_answers_bunched_with_the_next_are_no_second_producer():
     assert mon.duplicates["drive1.status"] == 50  # counted: two frames in one period, 50 times
 
 
+def test_a_stalled_producer_catching_up_is_no_second_producer():
+    """Measured in User-Mode Linux: the plant process stalled for a few periods, then every late answer
+    came in one period; a window rule that gave no credit for SYNCs before its oldest frame stopped the
+    robot a window later. Owed SYNCs are paid by the late answers, up to duplicate_credit_max."""
+    cfg = CanMonitorConfig(duplicate_limit=3)
+    for stall in range(1, cfg.duplicate_credit_max + 1):
+        mon = CanMonitor(cfg)
+        answers = [1] * 20 + [0] * stall + [stall + 1] + [1] * 80
+        assert all(c == [] for c in _periods(mon, answers)), stall
+
+
 def test_a_second_producer_answering_every_sync_is_a_cause_after_the_limit():
     mon = CanMonitor(CanMonitorConfig(duplicate_limit=3))
     causes = _periods(mon, [1] * 20 + [2] * 5)
@@ -39,8 +50,10 @@ def test_a_second_producer_answering_every_sync_is_a_cause_after_the_limit():
 
 def test_a_silent_stream_earns_no_credit_against_a_later_spoofer():
     mon = CanMonitor(CanMonitorConfig(duplicate_limit=3))
-    causes = _periods(mon, [0] * 30 + [2] * 3)  # silent (e.g. not yet operational), then two per SYNC
-    assert causes[-1] == ["can:duplicate_producer:drive1.status"]
+    # silent (e.g. not yet operational), then two per SYNC: the silence earned duplicate_credit_max (10)
+    # SYNCs, spent after 9 periods; from then one extra a period, the limit (3) reached in the 12th
+    causes = _periods(mon, [0] * 30 + [2] * 12)
+    assert causes[-2] == [] and causes[-1] == ["can:duplicate_producer:drive1.status"]
 
 
 def test_event_kinds_react_as_configured_and_counts_are_bounded():
@@ -64,7 +77,13 @@ def test_event_kinds_react_as_configured_and_counts_are_bounded():
 
 @pytest.mark.parametrize(
     "kw",
-    [{"emcy": "ignore"}, {"duplicate_limit": 0}, {"duplicate_window_s": 0.0}, {"duplicate_window_s": 60}],
+    [
+        {"emcy": "ignore"},
+        {"duplicate_limit": 0},
+        {"duplicate_window_s": 0.0},
+        {"duplicate_window_s": 60},
+        {"duplicate_credit_max": 0},
+    ],
 )
 def test_bad_monitor_settings_are_refused(kw):
     with pytest.raises(ValueError):
