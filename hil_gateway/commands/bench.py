@@ -143,7 +143,8 @@ def run(args: argparse.Namespace) -> int:
             f"gateway cycle ({cyc['controller']}, {cyc['cycles']} cycles, "
             f"{cyc['feedback_frames_per_cycle']:.0f} feedback frames each): "
             f"median {cyc['cycle_ms_median']:.2f} ms, p99 {cyc['cycle_ms_p99']:.2f} ms, "
-            f"max {cyc['cycle_ms_max']:.2f} ms; controller step median {cyc['solve_ms_median']:.2f} ms, "
+            f"max {cyc['cycle_ms_max']:.2f} ms (thread CPU: median {cyc['cycle_cpu_ms_median']:.2f}, p99 "
+            f"{cyc['cycle_cpu_ms_p99']:.2f} ms); controller step median {cyc['solve_ms_median']:.2f} ms, "
             f"the rest median {cyc['other_ms_median']:.2f} ms"
         )
 

@@ -47,10 +47,12 @@ def gateway_cycle_benchmark(
 ) -> dict:
     """Time ``Gateway.cycle`` over a recorded lockstep demo of ``scenario`` (``duration_s`` of mission time).
 
-    Returns ``cycle_ms_*`` (median, p99, max, mean of the whole cycle), ``solve_ms_*`` (the controller's
-    step inside it), ``other_ms_*`` (the cycle without the controller step: frames, estimator, CiA 402,
-    supervisor, status), the cycle count and the feedback frames per cycle. The first ``skip_cycles``
-    running cycles (start-up, cold start) are left out.
+    Returns ``cycle_ms_*`` (median, p99, max, mean of the whole cycle, wall time), ``cycle_cpu_ms_*``
+    (the same cycles' thread CPU time: on a shared machine the wall time's tail holds the moments other
+    processes took the CPU, which a core of its own on the robot PC does not see), ``solve_ms_*`` (the
+    controller's step inside it), ``other_ms_*`` (the cycle without the controller step: frames,
+    estimator, CiA 402, supervisor, status), the cycle count and the feedback frames per cycle. The first
+    ``skip_cycles`` running cycles (start-up, cold start) are left out.
     """
     with tempfile.TemporaryDirectory(prefix="cycle-bench-") as tmp:
         out = Path(work_dir or tmp)
@@ -69,7 +71,8 @@ def gateway_cycle_benchmark(
     records: list[CycleRecord] = []
     gw.add_hook(records.append)
     cycle_s: list[float] = []
-    replay(cycles, gw, buses, codec, True, can_cfg.control_period_s, None, perception, cycle_s)
+    cpu_s: list[float] = []
+    replay(cycles, gw, buses, codec, True, can_cfg.control_period_s, None, perception, cycle_s, cpu_s)
     stepped = [k for k, r in enumerate(records) if r.command is not None and np.isfinite(r.solve_s)][
         skip_cycles:
     ]
@@ -83,6 +86,7 @@ def gateway_cycle_benchmark(
         "cycles": len(stepped),
         "feedback_frames_per_cycle": float(np.mean([len(cycles[k].feedback) for k in stepped])),
         **_stats("cycle", total),
+        **_stats("cycle_cpu", [cpu_s[k] for k in stepped]),
         **_stats("solve", solve),
         **_stats("other", [a - b for a, b in zip(total, solve, strict=True)]),
     }

@@ -248,12 +248,14 @@ def replay(
     progress: Any = None,
     perception: Any = None,
     cycle_s: list[float] | None = None,
+    cycle_cpu_s: list[float] | None = None,
 ) -> dict[str, SignalDiff]:
     """Run ``gateway.cycle`` once per recorded cycle and compare its commands with the recorded ones.
 
     ``perception``: the ``ReplayPerception`` the gateway was built with (its recorded obstacle events are
     queued at their cycle), or None. ``cycle_s``: gets the wall time of each ``gateway.cycle`` call, s (the
-    gateway's whole cycle: frames in, estimate, trigger, MPC, frames out, status).
+    gateway's whole cycle: frames in, estimate, trigger, MPC, frames out, status); ``cycle_cpu_s``: the
+    thread CPU time of each call, s (the same work without the time other processes took the CPU).
     """
     diffs: dict[str, SignalDiff] = {}
     t0 = cycles[0].t_s if cycles else 0.0
@@ -266,10 +268,12 @@ def replay(
         # the scheduler's clock: k * period (lockstep); realtime: the deadline grid the recorded SYNC
         # was sent on (a SYNC goes out right after its deadline; skipped periods advance the grid)
         t_s = k * period_s if lockstep else round((cyc.t_s - t0) / period_s) * period_s
-        t_start = time.perf_counter()
+        t_start, cpu_start = time.perf_counter(), time.thread_time()
         gateway.cycle(CycleTick(k, t_s, 0.0))
         if cycle_s is not None:
             cycle_s.append(time.perf_counter() - t_start)
+        if cycle_cpu_s is not None:
+            cycle_cpu_s.append(time.thread_time() - cpu_start)
         replayed: dict[str, float | str] = {}
         for bus_name, msg in buses.sent:
             d = codec.decode(msg, bus_name)

@@ -12,8 +12,10 @@ def test_gateway_cycle_benchmark_times_every_replayed_cycle(tmp_path):
     assert r["controller"] == "no1" and r["cycles"] >= 80  # 2 s at 20 ms, start-up and 5 cycles left out
     # the drives' TPDOs, the cylinders' status and the INS pieces arrive every cycle
     assert r["feedback_frames_per_cycle"] > 20
-    for name in ("cycle", "solve", "other"):
+    for name in ("cycle", "cycle_cpu", "solve", "other"):
         med, p99, mx = (r[f"{name}_ms_{k}"] for k in ("median", "p99", "max"))
         assert 0.0 < med <= p99 <= mx and math.isfinite(mx)
     # the controller step is part of the cycle
     assert r["cycle_ms_median"] > r["solve_ms_median"]
+    # CPU time of a cycle cannot exceed its wall time (single-threaded cycle)
+    assert r["cycle_cpu_ms_median"] <= r["cycle_ms_median"] * 1.01 + 0.01
