@@ -80,10 +80,8 @@ def run(a: argparse.Namespace) -> int:
         cfg = PerceptionStandInConfig(
             latency_s=a.perception_latency_s, detection_range_m=a.perception_range_m
         )
-        offset = time.time() if a.clock == "realtime" else 0.0
-        perception = ZenohPerceptionStandIn(
-            session, lambda pub: PerceptionStandIn(scenario, cfg, pub, offset)
-        )
+        # realtime stamps: the plant side sets the offset every period (PlantSide._on_period)
+        perception = ZenohPerceptionStandIn(session, lambda pub: PerceptionStandIn(scenario, cfg, pub))
     side = PlantSide(
         can_cfg,
         scenario,

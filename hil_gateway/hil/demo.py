@@ -291,8 +291,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
                 pcfg = PerceptionStandInConfig(
                     latency_s=opts.perception_latency_s, detection_range_m=opts.perception_range_m
                 )
-                offset = time.time() if opts.clock == "realtime" else 0.0
-                zp = ZenohPerceptionStandIn(sess, lambda pub: PerceptionStandIn(scenario, pcfg, pub, offset))
+                # realtime stamps: the plant side sets the offset every period (PlantSide._on_period)
+                zp = ZenohPerceptionStandIn(sess, lambda pub: PerceptionStandIn(scenario, pcfg, pub))
                 stack.callback(zp.close)
                 return zp
 

@@ -56,7 +56,8 @@ class PerceptionStandIn:
         config: rates, latency, range.
         publish: called with each message (bytes) when it is due.
         stamp_offset_s: added to plant time to form ``stamp_s`` (0 in lockstep; Unix time minus plant time
-            in realtime runs, so stamps are in the gateway's wall clock).
+            in realtime runs, so stamps are in the gateway's wall clock: the plant side passes it to each
+            ``step``, as the realtime plant's clock origin moves).
     """
 
     def __init__(
@@ -78,8 +79,14 @@ class PerceptionStandIn:
         self._next_measure_s: float | None = None
         self._pending: deque[tuple[float, bytes]] = deque()
 
-    def step(self, t_s: float, X_m: float, Y_m: float, psi_rad: float) -> int:
-        """Advance to plant time ``t_s`` at the true pose; returns the number of messages published."""
+    def step(
+        self, t_s: float, X_m: float, Y_m: float, psi_rad: float, stamp_offset_s: float | None = None
+    ) -> int:
+        """Advance to plant time ``t_s`` at the true pose; returns the number of messages published.
+        ``stamp_offset_s``, when given, replaces ``self.stamp_offset_s`` first (a realtime plant's Unix
+        time at plant time 0, which moves when the plant falls behind and skips)."""
+        if stamp_offset_s is not None:
+            self.stamp_offset_s = stamp_offset_s
         if self._next_measure_s is None:
             self._next_measure_s = t_s
         while t_s >= self._next_measure_s - 1e-12:
@@ -115,8 +122,10 @@ class ZenohPerceptionStandIn:
     def _publish(self, payload: bytes) -> None:
         self._pub.put(payload, attachment=self._attachment)
 
-    def step(self, t_s: float, X_m: float, Y_m: float, psi_rad: float) -> int:
-        return self.core.step(t_s, X_m, Y_m, psi_rad)
+    def step(
+        self, t_s: float, X_m: float, Y_m: float, psi_rad: float, stamp_offset_s: float | None = None
+    ) -> int:
+        return self.core.step(t_s, X_m, Y_m, psi_rad, stamp_offset_s)
 
     def go_silent(self) -> None:
         """Stop publishing and withdraw the liveliness token (perception 'goes away')."""

@@ -221,7 +221,10 @@ class PlantSide:
             self._apply(self.faults[self._next_fault], emu)
             self._next_fault += 1
         if self.perception is not None:
-            self.perception.step(t, float(x[0]), float(x[1]), float(x[2]))
+            # realtime: stamps in Unix time, from the plant clock's origin now (the plant starts after the
+            # stand-in and may skip time when it falls behind; a stamp fixed at set-up went stale)
+            offset = time.time() - emu.clock.target_time_s() if emu.clock.mode == "realtime" else None
+            self.perception.step(t, float(x[0]), float(x[1]), float(x[2]), offset)
         speed = float(np.hypot(x[3], x[4]))
         ph = emu.physics
         self.report.true_log.append((float(t), float(ph.s_m), speed, float(ph.take_window_slip())))

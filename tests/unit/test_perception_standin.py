@@ -102,3 +102,43 @@ def test_on_zenoh_with_liveliness():
     finally:
         sess.close()
         gw.close()
+
+
+def test_a_realtime_plant_side_stamps_events_in_unix_time_from_its_clock():
+    """Realtime: the plant starts (and may skip time) after the stand-in was made; the plant side passes
+    the stand-in the Unix time of its clock's origin every period, so an event measured now is stamped
+    now (a stamp offset fixed at set-up made every Test 4 event of a realtime SocketCAN run stale)."""
+    import os
+    from contextlib import ExitStack
+
+    from hil_gateway.can.buses import with_interface
+    from hil_gateway.can.config import load_can_config
+    from hil_gateway.hil.plant_side import DirectBuses, PlantSide
+    from plant_emulator.config import EmulatorConfig
+    from plant_emulator.profile import load_plant_profile
+
+    sc = load_scenario("test4")
+    box_s = next(o.s_m for o in sc.obstacles if o.id == "box1")
+    out: list[bytes] = []
+    core = PerceptionStandIn(sc, PerceptionStandInConfig(period_s=0.02, latency_s=0.0), out.append)
+    can_cfg = with_interface(
+        load_can_config(), "virtual", prefix=f"stamp-{os.getpid()}-{time.monotonic_ns()}"
+    )
+    with ExitStack() as stack:
+        direct = DirectBuses(can_cfg)
+        stack.callback(direct.shutdown)
+        side = PlantSide(
+            can_cfg, sc, direct, EmulatorConfig(clock="realtime"), core, plant=load_plant_profile("ideal")
+        )
+        emu = side.emulator
+        emu.physics.state[:3] = _pose(sc, box_s - 2.0)  # at rest 2 m before box1
+        time.sleep(0.3)  # the plant's clock starts later than the stand-in
+        emu.start()
+        time.sleep(0.3)
+        emu.clock.skip(0.2)  # the plant fell behind and skipped 0.2 s of wall time
+        t_end = time.monotonic() + 5.0
+        while (not out or emu.clock.target_time_s() - emu.t_s > 0.006) and time.monotonic() < t_end:
+            emu.poll(0.0)  # it catches up with its clock; each period steps the stand-in
+    assert out, "box1 2 m ahead must be published"
+    ev = parse_obstacle_event(out[-1], now_s=time.time())
+    assert abs(ev.stamp_s - time.time()) < 0.05  # set-up time and the skip do not age it
