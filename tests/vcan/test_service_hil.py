@@ -2,7 +2,7 @@
 perception stand-in in a separate process (``hil-gateway demo --bus socketcan --channel vcan0``), lockstep.
 
 CI cost (one UML CPU): Test 1 full (26 s of plant time), Test 4 full (46 s), the fault tests 5-10 s each,
-the zenoh client test 10 s. The 134 m route (155 s of plant time, about 8 min of wall time embedded on this
+the zenoh client test 10 s, realtime Test 4 (46 s of wall time, the plant a separate process). The 134 m route (155 s of plant time, about 8 min of wall time embedded on this
 machine, more in UML) is also marked ``slow``.
 """
 
@@ -236,18 +236,22 @@ def test_a_separate_zenoh_client_publishes_an_obstacle_and_the_service_reacts(tm
     assert math.isfinite(res.metrics["max_abs_error_y_m"])
 
 
-def test_realtime_run_gives_the_gateway_sched_fifo_and_splits_its_time(tmp_path, vcan0):
-    """Realtime over SocketCAN (the plant a separate process): the gateway's control thread runs at the
-    harness's SCHED_FIFO priority for the run and is back at SCHED_OTHER after it; metrics.json gives the
-    per-period split (busy wall time, frame I/O, system calls) and the CPU clock's step. No timing asserts:
-    the figures are reported (docs/performance.md)."""
+def test_realtime_test4_over_socketcan_straddles_both_obstacles(tmp_path, vcan0):
+    """Test 4 in realtime over SocketCAN (the plant and the perception stand-in a separate process, on the
+    one UML CPU): the perception's events arrive fresh (stamped from the plant's clock) and the robot
+    widens over both obstacles; the gateway's control thread runs at the harness's SCHED_FIFO priority
+    for the run and is back at SCHED_OTHER after it; metrics.json gives the per-period split (busy wall
+    time, frame I/O, system calls) and the CPU clock's step. No timing asserts: the figures are reported
+    (docs/performance.md)."""
     import os
 
     from hil_gateway.rt import HARNESS_FIFO_PRIORITY
 
-    res = _demo(tmp_path, vcan0, "test1", clock="realtime", duration_s=4.0, plots=False, telemetry=False)
+    res = _demo(tmp_path, vcan0, "test4", clock="realtime", plant="bitnaza", plots=False, telemetry=False)
     m = res.metrics
-    assert m["clock"] == "realtime" and m["cycles"] >= 150 and m["safe_stops"] == 0 and m["collisions"] == 0
+    assert m["completed"] and m["collisions"] == 0 and m["safe_stops"] == 0
+    assert m["obstacle_events_accepted"] > 0 and m["obstacle_events_rejected"].get("stale", 0) == 0
+    assert m["gamma_active_s"] > 1.0
     assert m["rt"]["sched_fifo"] == f"rt sched_fifo: ok: SCHED_FIFO priority {HARNESS_FIFO_PRIORITY}"
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
     cpu = m["cpu_per_period_ms"]
