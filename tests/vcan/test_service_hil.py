@@ -1,9 +1,10 @@
 """Closed-loop HIL over real SocketCAN (vcan0): the gateway in this process, the plant emulator and the
-perception stand-in in a separate process (``hil-gateway demo --bus socketcan --channel vcan0``), lockstep.
+perception stand-in in a separate process (``hil-gateway demo --bus socketcan --channel vcan0``), lockstep
+unless a test says realtime.
 
 CI cost (one UML CPU): Test 1 full (26 s of plant time), Test 4 full (46 s), the fault tests 5-10 s each,
-the zenoh client test 10 s, realtime Test 4 (46 s of wall time, the plant a separate process). The 134 m route (155 s of plant time, about 8 min of wall time embedded on this
-machine, more in UML) is also marked ``slow``.
+the zenoh client test 10 s, Test 4 in realtime (46 s of wall time). The 134 m route (155 s of plant time,
+about 8 min of wall time embedded on this machine, more in UML) is also marked ``slow``.
 """
 
 from __future__ import annotations
