@@ -365,7 +365,8 @@ def run_demo(opts: DemoOptions) -> DemoResult:
         if opts.telemetry:  # MCAP for Foxglove, wide CSV for PlotJuggler (docs/traces.md, "Telemetry")
             from hil_gateway.traces.telemetry import Telemetry
 
-            telemetry = Telemetry(out, scenario)
+            # lockstep: written in the hook (one thread, no GIL hand-over per record); realtime: a thread
+            telemetry = Telemetry(out, scenario, background=opts.clock == "realtime")
             stack.callback(telemetry.close)
             gw.add_hook(telemetry)
         # let zenoh connect and the perception token propagate before the first cycle
