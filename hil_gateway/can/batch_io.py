@@ -3,7 +3,7 @@
 python-can's SocketCAN bus makes two system calls per frame each way (``select`` then ``send``; ``select``
 then ``recvmsg``). A control period moves 70+ frames, so that is about 300 system calls a period between
 gateway and plant; in User-Mode Linux, where a system call costs about 0.1 ms, that alone is more than the
-20 ms period (docs/performance.md). ``SocketcanBatch`` sends a list of frames with one ``sendmmsg`` and
+20 ms period (README "Performance"). ``SocketcanBatch`` sends a list of frames with one ``sendmmsg`` and
 drains every frame waiting on the socket with one ``recvmmsg``; a caller that asks for one frame at a
 time gets them from the drained batch without a system call. Frames are packed and parsed with
 python-can's own SocketCAN helpers, kernel receive timestamps (``SO_TIMESTAMPNS``, which python-can

@@ -243,7 +243,7 @@ def test_realtime_test4_over_socketcan_straddles_both_obstacles(tmp_path, vcan0)
     widens over both obstacles; the gateway's control thread runs at the harness's SCHED_FIFO priority
     for the run and is back at SCHED_OTHER after it; metrics.json gives the per-period split (busy wall
     time, frame I/O, system calls) and the CPU clock's step. No timing asserts: the figures are reported
-    (docs/performance.md)."""
+    (README "Performance")."""
     import os
 
     from hil_gateway.rt import HARNESS_FIFO_PRIORITY
