@@ -508,10 +508,11 @@ def _cpu_split(
 ) -> dict[str, Any]:
     """CPU time per control period, ms: the gateway process (of which the controller step), the plant
     side, and the system calls and I/O wall time of the batched SocketCAN wires per period, each side;
-    and the gateway cycle's mean busy wall time. On a robot PC with a core per process, the gateway's
-    figure is what its core must give each period. Where the CPU clock ticks coarsely (metrics ``rt``
-    ``cpu_clock_step_ms``: 10 ms in User-Mode Linux) the CPU figures are tick samples; there the busy
-    wall time of a SCHED_FIFO gateway, which the plant cannot preempt, is its compute time."""
+    and the gateway cycle's mean busy wall time (plant in another process). On a robot PC with a core per
+    process, the gateway's figure is what its core must give each period. Where the CPU clock ticks
+    coarsely (metrics ``rt`` ``cpu_clock_step_ms``: 10 ms in User-Mode Linux) the CPU figures are tick
+    samples; there the busy wall time of a SCHED_FIFO gateway, which the plant cannot preempt, is its
+    compute time."""
     n = max(periods, 1)
     plant_ms = plant.cpu_s * 1e3 / n if math.isfinite(plant.cpu_s) and plant.cpu_s > 0 else None
     # embedded: one process; lockstep counts the plant's pump apart, realtime cannot (its own thread)
@@ -525,7 +526,8 @@ def _cpu_split(
     return {
         "periods": periods,
         "gateway_ms": gw_ms,
-        "gateway_busy_ms_mean": sched_stats.get("busy_ms_mean"),
+        # the cycle's busy wall time is the gateway's alone when the plant runs in another process
+        "gateway_busy_ms_mean": sched_stats.get("busy_ms_mean") if not embedded else None,
         "gateway_io_ms": io_ms(gw_io),
         "plant_io_ms": io_ms(plant_io),
         "gateway_ms_includes_plant": embedded and plant_ms is None,

@@ -42,9 +42,7 @@ FOREIGN_MASTER_KINDS = ("sync", "drive_command", "cylinder_command", "gateway_st
 MAX_KEYS = 512  # distinct (node, code) keys counted; beyond, EMCY frames are counted under (node, -1)
 KEPT = 64  # newest NMT / foreign-master / duplicate events kept in full
 EMCY_KEPT = 256  # newest EMCY frames kept in full; every one is counted per (device, code)
-MAX_WINDOW = (
-    512  # duplicate rule: times of the newest extra frames kept per stream (50 a 1 s window at 50 Hz)
-)
+MAX_WINDOW = 512  # duplicate rule: newest extra-frame times kept per stream (the 1 s window: 50)
 
 
 def tpdo_stream(kind: str, device: str) -> str | None:
