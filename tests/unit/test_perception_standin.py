@@ -2,20 +2,27 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import time
+from contextlib import ExitStack
 
 import zenoh
 
+from hil_gateway.can.buses import with_interface
+from hil_gateway.can.config import load_can_config
 from hil_gateway.hil.perception_standin import (
     PerceptionStandIn,
     PerceptionStandInConfig,
     ZenohPerceptionStandIn,
 )
+from hil_gateway.hil.plant_side import DirectBuses, PlantSide
 from hil_gateway.perception.obstacles import ObstacleTable, PerceptionConfig
 from hil_gateway.perception.schema import parse_obstacle_event
 from hil_gateway.perception.zenoh_link import GatewayZenoh, load_config
 from hil_gateway.world.scenario import load_scenario
+from plant_emulator.config import EmulatorConfig
+from plant_emulator.profile import load_plant_profile
 
 
 def _pose(sc, s_m):
@@ -108,15 +115,6 @@ def test_a_realtime_plant_side_stamps_events_in_unix_time_from_its_clock():
     """Realtime: the plant starts (and may skip time) after the stand-in was made; the plant side passes
     the stand-in the Unix time of its clock's origin every period, so an event measured now is stamped
     now (a stamp offset fixed at set-up made every Test 4 event of a realtime SocketCAN run stale)."""
-    import os
-    from contextlib import ExitStack
-
-    from hil_gateway.can.buses import with_interface
-    from hil_gateway.can.config import load_can_config
-    from hil_gateway.hil.plant_side import DirectBuses, PlantSide
-    from plant_emulator.config import EmulatorConfig
-    from plant_emulator.profile import load_plant_profile
-
     sc = load_scenario("test4")
     box_s = next(o.s_m for o in sc.obstacles if o.id == "box1")
     out: list[bytes] = []

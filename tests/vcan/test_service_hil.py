@@ -10,6 +10,7 @@ about 8 min of wall time embedded on this machine, more in UML) is also marked `
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ import pytest
 from hil_gateway.hil.demo import DemoOptions, run_demo
 from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.model.params import load_robot_params
+from hil_gateway.rt import HARNESS_FIFO_PRIORITY
 from hil_gateway.world.scenario import load_scenario
 
 pytestmark = pytest.mark.vcan
@@ -244,10 +246,6 @@ def test_realtime_test4_over_socketcan_straddles_both_obstacles(tmp_path, vcan0)
     for the run and is back at SCHED_OTHER after it; metrics.json gives the per-period split (busy wall
     time, frame I/O, system calls) and the CPU clock's step. No timing asserts: the figures are reported
     (README "Performance")."""
-    import os
-
-    from hil_gateway.rt import HARNESS_FIFO_PRIORITY
-
     res = _demo(tmp_path, vcan0, "test4", clock="realtime", plant="bitnaza", plots=False, telemetry=False)
     m = res.metrics
     assert m["completed"] and m["collisions"] == 0 and m["safe_stops"] == 0
