@@ -15,7 +15,7 @@ import importlib
 import sys
 
 from hil_gateway import __version__
-from hil_gateway.rt import limit_numeric_threads
+from hil_gateway.rt import prepare_process
 
 DESCRIPTION = (
     "HIL gateway of the BITNAZA four wheel-leg robot: the event-based MPC service over CAN and zenoh, "
@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    limit_numeric_threads()  # every sub-command: one BLAS thread (hil_gateway.rt)
+    prepare_process()  # every sub-command: one BLAS thread, a heap that keeps its memory (hil_gateway.rt)
     args = build_parser().parse_args(argv)
     return int(args._run(args) or 0)
 

@@ -51,7 +51,8 @@ class RtConfig:
     Attributes:
         sched_fifo_priority: SCHED_FIFO priority 1..99 for the control thread (None: keep SCHED_OTHER).
         cpu_affinity: CPUs the control thread may run on, e.g. (3,) with ``isolcpus=3`` (None: all).
-        lock_memory: mlockall(MCL_CURRENT | MCL_FUTURE): no page faults on the control path.
+        lock_memory: mlockall(MCL_CURRENT | MCL_FUTURE): memory never paged out (fresh mappings still fault
+            once when made: :func:`keep_heap`, done by every process, keeps the heap from making them).
         freeze_gc: gc.freeze() after start-up.
         required: a knob that fails raises RtError instead of being reported and skipped.
     """
@@ -220,7 +221,7 @@ NUMERIC_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_
 
 
 def limit_numeric_threads(threads: int = 1) -> dict[str, Any]:
-    """One BLAS/OpenMP thread in this process and in every process it starts; call once at start-up.
+    """One BLAS/OpenMP thread in this process and every process it starts (part of :func:`prepare_process`).
 
     The MPC's matrices are small (at most 120 x 120): BLAS threads gain nothing on them and, on a loaded
     2-core machine, OpenBLAS threads spinning against each other made one 120 x 120 solve take 6-7 ms
@@ -233,3 +234,50 @@ def limit_numeric_threads(threads: int = 1) -> dict[str, Any]:
     threadpool_limits(limits=threads)
     pools = [{"api": p.get("internal_api"), "threads": p.get("num_threads")} for p in threadpool_info()]
     return {"threads": threads, "pools": pools}
+
+
+M_TRIM_THRESHOLD = -1  # <malloc.h> mallopt parameters
+M_MMAP_THRESHOLD = -3
+HEAP_MMAP_THRESHOLD_BYTES = 32 * 1024 * 1024
+"""Blocks below this come from the heap, not from a fresh ``mmap`` each (glibc's largest allowed value)."""
+HEAP_TRIM_THRESHOLD_BYTES = 2**31 - 1
+"""Free memory at the heap's top is given back to the system only above this (in effect never)."""
+
+
+def keep_heap() -> KnobResult:
+    """glibc's malloc keeps the memory it got: no ``mmap``/``munmap`` per large block, no trim of the heap.
+
+    By default glibc serves a block above 128 KiB (a few of the MPC's arrays) with a fresh ``mmap`` and
+    returns it on free, and trims the heap's top: the next cycle's arrays touch new pages again. Measured in
+    a Test 4 run: 56 minor page faults per controller step while the event-triggered horizon shrank cycle by
+    cycle (0 otherwise); each costs about 0.3 ms in User-Mode Linux, which turned 2.5 ms solves into
+    18-20 ms and safe-stopped the realtime run. The classic real-time set-up (with ``mlockall``): the heap
+    grows to its peak once and stays. Applied to this process (``mallopt``) and, through ``GLIBC_TUNABLES``,
+    to the processes it starts. Not glibc (musl, macOS): reported, nothing changed.
+    """
+    tunables = (
+        f"glibc.malloc.mmap_threshold={HEAP_MMAP_THRESHOLD_BYTES}"
+        f":glibc.malloc.trim_threshold={HEAP_TRIM_THRESHOLD_BYTES}"
+    )
+    old = os.environ.get("GLIBC_TUNABLES", "")
+    if tunables not in old:
+        os.environ["GLIBC_TUNABLES"] = f"{old}:{tunables}" if old else tunables
+    try:
+        mallopt = _libc().mallopt
+    except (OSError, AttributeError) as e:
+        return KnobResult("keep_heap", True, False, f"no glibc mallopt ({e})")
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    ok = bool(mallopt(M_MMAP_THRESHOLD, HEAP_MMAP_THRESHOLD_BYTES)) and bool(
+        mallopt(M_TRIM_THRESHOLD, HEAP_TRIM_THRESHOLD_BYTES)
+    )
+    detail = f"mmap threshold {HEAP_MMAP_THRESHOLD_BYTES >> 20} MiB, no trim" if ok else "mallopt refused"
+    return KnobResult("keep_heap", True, ok, detail)
+
+
+def prepare_process(threads: int = 1) -> dict[str, Any]:
+    """The set-up of every process of the project (each command, the plant side, trace tap, sweep worker),
+    once at start-up: one BLAS thread (:func:`limit_numeric_threads`) and a heap that keeps its memory
+    (:func:`keep_heap`). Returns what was set (for the start-up report)."""
+    report = limit_numeric_threads(threads)
+    report["heap"] = keep_heap().line()
+    return report

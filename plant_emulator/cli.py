@@ -24,7 +24,7 @@ from hil_gateway import __version__
 from hil_gateway.can.buses import CanBuses, with_interface
 from hil_gateway.can.config import CanConfig, ConfigError, load_can_config
 from hil_gateway.model.params import RobotParams, RobotParamsError, load_robot_params
-from hil_gateway.rt import limit_numeric_threads
+from hil_gateway.rt import prepare_process
 from hil_gateway.world.scenario import Scenario, ScenarioError, load_scenario
 from plant_emulator.clock import CLOCK_MODES
 from plant_emulator.config import EmulatorConfig, EmulatorConfigError, load_emulator_config
@@ -215,7 +215,7 @@ def _serve(
 
 
 def main(argv: list[str] | None = None) -> int:
-    limit_numeric_threads()  # one BLAS thread (hil_gateway.rt)
+    prepare_process()  # one BLAS thread, a heap that keeps its memory (hil_gateway.rt)
     args = build_parser().parse_args(argv)
     if args.command == "run":
         return run(args)

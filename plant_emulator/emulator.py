@@ -292,6 +292,7 @@ class Emulator:
         if lag > self.config.realtime_max_lag_s and isinstance(self.clock, RealtimeClock):
             skip = lag - self.config.realtime_max_lag_s  # time the plant could not simulate: skipped
             self.clock.skip(skip)
+            self.ins.skip(skip)  # the GNSS clock keeps the wall clock's pace (InsModel.skip)
             self.stats["lag_skipped_ms"] += round(skip * 1e3)
             target -= skip
         if not now:

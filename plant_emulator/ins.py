@@ -195,6 +195,8 @@ class InsModel:
     """
 
     config: InsConfig = field(default_factory=InsConfig)
+    skipped_s: float = 0.0
+    """Wall time the plant did not simulate, s (:meth:`skip`): GNSS time is plant time plus this."""
     _next_due_s: dict[str, float] = field(default_factory=dict)
     _queue: deque = field(default_factory=deque)
     _rng: np.random.Generator = field(init=False)
@@ -213,6 +215,14 @@ class InsModel:
         }
         # first output one period after start, then on the grid k / rate
         self._next_due_s = {n: (1.0 / self._rate(n) if self._rate(n) > 0 else math.inf) for n in OUTPUTS}
+
+    def skip(self, seconds: float) -> None:
+        """The plant did not simulate ``seconds`` of wall time (a real-time plant that fell behind skips
+        it, ``Emulator``): GNSS time runs on with the wall clock, so the world reads as standing still for
+        that time. A receiver's clock never steps back against the host's; a GNSS time that stayed on plant
+        time would (the gateway would place every later solution ``seconds`` too early, issue 10 probe)."""
+        if seconds > 0.0:
+            self.skipped_s += seconds
 
     def _rate(self, name: str) -> float:
         c = self.config
@@ -246,7 +256,7 @@ class InsModel:
         if rms.heading_rms_rad > 0:
             psi += float(err["heading"][0])
         lat, lon, h = enu_to_geodetic(x, y, up_m, c.origin)
-        gps = c.gps_epoch_s + t_s
+        gps = c.gps_epoch_s + t_s + self.skipped_s
         week = int(gps // SECONDS_PER_WEEK)
         return InsSolution(
             stamp_s=t_s,

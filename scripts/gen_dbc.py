@@ -21,22 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from hil_gateway.can.cia402 import (  # noqa: E402
-    COB_NMT,
-    COB_SYNC,
-    CONTROLWORD_FIELDS,
-    EMCY_CODE_NAMES,
-    NMT_COMMAND_NAMES,
-    NMT_STATE_NAMES,
-    STATUSWORD_FIELDS,
-    WordField,
-    emcy_id,
-    heartbeat_id,
-    rpdo_id,
-    sdo_rx_id,
-    sdo_tx_id,
-    tpdo_id,
-)
+from hil_gateway.can import cia402  # noqa: E402
 from hil_gateway.can.config import CanConfig, load_can_config  # noqa: E402
 from hil_gateway.can.fastpacket import FIRST_FRAME_BYTES, NEXT_FRAME_BYTES, frame_count  # noqa: E402
 from hil_gateway.can.novatel import INS_STATUS_NAMES, POSITION_TYPE_NAMES  # noqa: E402
@@ -125,7 +110,7 @@ def canopen_common(cfg: CanConfig) -> list[Msg]:
     return [
         Msg(
             "NMT",
-            COB_NMT,
+            cia402.COB_NMT,
             2,
             "GATEWAY",
             [],
@@ -137,7 +122,7 @@ def canopen_common(cfg: CanConfig) -> list[Msg]:
                     minimum=0,
                     maximum=130,
                     comment="NMT command specifier",
-                    choices=NMT_COMMAND_NAMES,
+                    choices=cia402.NMT_COMMAND_NAMES,
                 ),
                 Sig("NodeId", 8, 8, minimum=0, maximum=127, comment="target node, 0 = all nodes"),
             ],
@@ -145,7 +130,7 @@ def canopen_common(cfg: CanConfig) -> list[Msg]:
         ),
         Msg(
             "SYNC",
-            COB_SYNC,
+            cia402.COB_SYNC,
             0,
             "GATEWAY",
             [],
@@ -156,7 +141,7 @@ def canopen_common(cfg: CanConfig) -> list[Msg]:
     ]
 
 
-def word_signals(prefix: str, fields: tuple[WordField, ...], what: str) -> list[Sig]:
+def word_signals(prefix: str, fields: tuple[cia402.WordField, ...], what: str) -> list[Sig]:
     """The 16 bits of a statusword / controlword as named bit signals with value tables (the codec joins
     them back into the word)."""
     return [
@@ -183,18 +168,27 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
     period_ms = round(cfg.control_period_s * 1000)
     dev = prefix
     msgs: list[Msg] = []
-    cw = word_signals("CW", CONTROLWORD_FIELDS, "0x6040 controlword")
-    sw = word_signals("SW", STATUSWORD_FIELDS, "0x6041 statusword")
+    cw = word_signals("CW", cia402.CONTROLWORD_FIELDS, "0x6040 controlword")
+    sw = word_signals("SW", cia402.STATUSWORD_FIELDS, "0x6041 statusword")
 
     def rpdo1(length: int, target: Sig, mode: str) -> Msg:
         text = f"RPDO1, cyclic synchronous {mode}. Source: {SRC_CIA402}."
         return Msg(
-            f"{prefix}_RPDO1", rpdo_id(node, 1), length, "GATEWAY", [dev], [*cw, target], text, period_ms
+            f"{prefix}_RPDO1",
+            cia402.rpdo_id(node, 1),
+            length,
+            "GATEWAY",
+            [dev],
+            [*cw, target],
+            text,
+            period_ms,
         )
 
     def tpdo(n: int, length: int, sigs: list[Sig]) -> Msg:
         text = f"TPDO{n}, transmission type 1 (every SYNC). Source: {SRC_CIA402}."
-        return Msg(f"{prefix}_TPDO{n}", tpdo_id(node, n), length, dev, receivers, sigs, text, period_ms)
+        return Msg(
+            f"{prefix}_TPDO{n}", cia402.tpdo_id(node, n), length, dev, receivers, sigs, text, period_ms
+        )
 
     if kind == "drive":
         permille = {"minimum": -3000, "maximum": 3000, "unit": "permille"}
@@ -224,7 +218,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
     msgs.append(
         Msg(
             f"{prefix}_EMCY",
-            emcy_id(node),
+            cia402.emcy_id(node),
             8,
             dev,
             receivers,
@@ -234,7 +228,7 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
                     0,
                     16,
                     comment="emergency error code (CiA 301 / CiA 402)",
-                    choices=EMCY_CODE_NAMES,
+                    choices=cia402.EMCY_CODE_NAMES,
                 ),
                 Sig("ErrorRegister", 16, 8, comment="0x1001 error register"),
                 Sig("ManufacturerError", 24, 40, comment="manufacturer specific error field"),
@@ -243,8 +237,8 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
         )
     )
     for name, cob, sender, rx, what in (
-        ("SDO_RX", sdo_rx_id(node), "GATEWAY", [dev], "request to the node (client -> server)"),
-        ("SDO_TX", sdo_tx_id(node), dev, receivers, "the node's answer (server -> client)"),
+        ("SDO_RX", cia402.sdo_rx_id(node), "GATEWAY", [dev], "request to the node (client -> server)"),
+        ("SDO_TX", cia402.sdo_tx_id(node), dev, receivers, "the node's answer (server -> client)"),
     ):
         msgs.append(
             Msg(
@@ -266,11 +260,21 @@ def canopen_device(prefix: str, node: int, kind: str, cfg: CanConfig, receivers:
     msgs.append(
         Msg(
             f"{prefix}_HEARTBEAT",
-            heartbeat_id(node),
+            cia402.heartbeat_id(node),
             1,
             dev,
             receivers,
-            [Sig("NMTState", 0, 8, minimum=0, maximum=127, comment="NMT state", choices=NMT_STATE_NAMES)],
+            [
+                Sig(
+                    "NMTState",
+                    0,
+                    8,
+                    minimum=0,
+                    maximum=127,
+                    comment="NMT state",
+                    choices=cia402.NMT_STATE_NAMES,
+                )
+            ],
             f"Heartbeat (producer time 0x1017). Source: {SRC_CIA301}.",
             hb_ms,
         )

@@ -13,10 +13,11 @@ from pathlib import Path
 
 import pytest
 
-from hil_gateway.rt import limit_numeric_threads
+from hil_gateway.rt import prepare_process
 
-# the tests run demos and simulations in this process: one BLAS thread, as every command has
-limit_numeric_threads()
+# the tests run demos and simulations in this process: set up as every command is (one BLAS thread, a heap
+# that keeps its memory)
+prepare_process()
 
 _VCAN_DIR = Path(__file__).resolve().parent / "vcan"
 

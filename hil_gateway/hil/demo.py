@@ -47,7 +47,7 @@ from hil_gateway.model.params import load_robot_params
 from hil_gateway.rt import (
     HARNESS_FIFO_PRIORITY,
     cpu_clock_step_s,
-    limit_numeric_threads,
+    prepare_process,
     set_fifo_priority,
     set_normal_policy,
 )
@@ -583,7 +583,7 @@ class _TapProcess:
 
 def _tap_main(can_cfg: Any, path: str, ready: Any, stop: Any) -> None:
     """The trace tap process (see ``_TapProcess``)."""
-    limit_numeric_threads()
+    prepare_process()
     try:
         os.nice(TAP_NICE)
     except OSError:

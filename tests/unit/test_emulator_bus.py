@@ -3,6 +3,7 @@
 import dataclasses
 import itertools
 import math
+import time
 
 import numpy as np
 import pytest
@@ -218,8 +219,6 @@ def test_bad_emulator_config():
 
 
 def test_realtime_clock_follows_the_wall_clock(bench):
-    import time
-
     emu, client = bench
     rt = Emulator(
         emu.cfg, PARAMS, emu.scenario, emu.buses, EmulatorConfig(clock="realtime", start="rest"), plant=IDEAL
@@ -236,6 +235,40 @@ def test_realtime_clock_follows_the_wall_clock(bench):
     assert "DRIVE1_HEARTBEAT" in frames
     got = client.sync(["DRIVE1_TPDO1", "LEG1_CYL1_TPDO1"])  # realtime: TPDOs answer a SYNC at once
     assert got["DRIVE1_TPDO1"].signals["statusword"] & 0x4F == 0x40
+
+
+def test_a_realtime_plant_that_falls_behind_skips_the_time_but_its_gnss_clock_keeps_the_wall_clocks_pace(
+    bench,
+):
+    """A stalled real-time plant skips the wall time beyond ``realtime_max_lag_s`` (the world stands still);
+    the INS' GNSS time must not fall behind with the plant time: a receiver's clock never steps back against
+    the host's, and a gateway would place every later solution that much too early."""
+    emu, client = bench
+    rt = Emulator(
+        emu.cfg, PARAMS, emu.scenario, emu.buses, EmulatorConfig(clock="realtime", start="rest"), plant=IDEAL
+    )
+    client.pump = lambda: rt.poll(0.0)
+    client.nmt("start")
+
+    def gnss_minus_wall(duration_s: float) -> list[float]:
+        """GNSS time minus arrival wall time of the INSPVACMP solutions read over ``duration_s``."""
+        first = len(client.received)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < duration_s:
+            client.collect()
+        return [
+            d.signals["gps_week_time_s"] - d.timestamp_s
+            for d in client.received[first:]
+            if d.frame == "INSPVACMP"
+        ]
+
+    before = gnss_minus_wall(0.3)
+    time.sleep(0.5)  # the plant gets no CPU for half a second
+    after = gnss_minus_wall(0.3)
+    assert rt.stats["lag_skipped_ms"] >= 400  # it skipped the stall instead of catching up in a burst
+    assert len(before) >= 5 and len(after) >= 5
+    # arrival jitter is a poll or two; the plant time itself is now >= 0.4 s behind the wall clock
+    assert abs(np.median(after) - np.median(before)) < 0.1, (np.median(before), np.median(after))
 
 
 def test_pdos_only_in_nmt_operational(bench):

@@ -1,4 +1,5 @@
-"""One BLAS thread in every process (hil_gateway.rt.limit_numeric_threads), also after numpy is loaded."""
+"""The set-up of every process (hil_gateway.rt.prepare_process): one BLAS thread, also after numpy is loaded,
+and a heap that keeps its memory (no page faults per cycle from fresh large blocks)."""
 
 from __future__ import annotations
 
@@ -34,6 +35,44 @@ def test_every_command_goes_through_the_limit(monkeypatch) -> None:
     from hil_gateway import cli
 
     calls = []
-    monkeypatch.setattr(cli, "limit_numeric_threads", lambda: calls.append(1))
+    monkeypatch.setattr(cli, "prepare_process", lambda: calls.append(1))
     assert cli.main(["busload"]) in (0, 1)
     assert calls == [1]
+
+
+HEAP_PROBE = """
+import json, resource, sys
+import numpy as np
+if sys.argv[1] == "keep":
+    from hil_gateway.rt import prepare_process
+    heap = prepare_process()["heap"]
+else:
+    heap = "default"
+def faults():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+def cycle():  # what a control cycle does to the heap: eight 1 MiB arrays alive at once, then freed
+    arrays = [np.ones(131_072) for _ in range(8)]
+    del arrays
+cycle()
+f0 = faults()
+for _ in range(50):
+    cycle()
+import os
+print(json.dumps({"faults": faults() - f0, "heap": heap, "tunables": os.environ.get("GLIBC_TUNABLES", "")}))
+"""
+
+
+def test_the_heap_keeps_its_memory_so_a_cycle_s_fresh_arrays_cost_no_page_faults() -> None:
+    """By default glibc gives every large block a fresh mmap: each cycle's arrays page-fault again (about
+    0.3 ms each in User-Mode Linux); after prepare_process they are served from a heap that stays."""
+    env = {k: v for k, v in os.environ.items() if k != "GLIBC_TUNABLES"}
+    got = {}
+    for mode in ("default", "keep"):
+        out = subprocess.run(
+            [sys.executable, "-c", HEAP_PROBE, mode], env=env, capture_output=True, text=True, check=True
+        )
+        got[mode] = json.loads(out.stdout)
+    assert got["default"]["faults"] > 50 * 1000  # glibc trims the freed 8 MiB: 2048 fresh pages a cycle
+    assert got["keep"]["faults"] < 50, got  # served from the kept heap
+    assert got["keep"]["heap"].startswith("rt keep_heap: ok")
+    assert "glibc.malloc.trim_threshold" in got["keep"]["tunables"]  # for the processes it starts

@@ -245,12 +245,22 @@ def test_realtime_test4_over_socketcan_straddles_both_obstacles(tmp_path, vcan0)
     widens over both obstacles; the gateway's control thread runs at the harness's SCHED_FIFO priority
     for the run and is back at SCHED_OTHER after it; metrics.json gives the per-period split (busy wall
     time, frame I/O, system calls) and the CPU clock's step. No timing asserts: the figures are reported
-    (README "Performance")."""
+    (README "Performance").
+
+    Whether the run completes depends on the machine: when the one guest CPU cannot carry gateway, plant
+    and trace tap, the plant falls behind the wall clock and skips time (``lag_skipped_ms``; the world
+    stands still while the gateway's clocks run on), a realtime closed loop no robot has. The robot must
+    then stop safely, without a collision; with a plant that kept real time it must complete."""
     res = _demo(tmp_path, vcan0, "test4", clock="realtime", plant="bitnaza", plots=False, telemetry=False)
     m = res.metrics
-    assert m["completed"] and m["collisions"] == 0 and m["safe_stops"] == 0
+    skipped_ms = res.plant.emulator_stats.get("lag_skipped_ms", 0)
+    assert m["collisions"] == 0
+    if skipped_ms == 0:
+        assert m["completed"] and m["safe_stops"] == 0, m["safe_stop_events"]
+        assert m["gamma_active_s"] > 1.0
+    else:  # an overloaded harness: not a valid run of the controller, but the robot must end it stopped
+        assert m["completed"] or m["safe_stops"] >= 1, (skipped_ms, m["safe_stop_events"])
     assert m["obstacle_events_accepted"] > 0 and m["obstacle_events_rejected"].get("stale", 0) == 0
-    assert m["gamma_active_s"] > 1.0
     assert m["rt"]["sched_fifo"] == f"rt sched_fifo: ok: SCHED_FIFO priority {HARNESS_FIFO_PRIORITY}"
     assert os.sched_getscheduler(0) == os.SCHED_OTHER
     cpu = m["cpu_per_period_ms"]

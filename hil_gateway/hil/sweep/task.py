@@ -24,7 +24,7 @@ from hil_gateway.hil.sim import run_closed_loop
 from hil_gateway.hil.sweep.plant import apply_plant_draws, read_robot_doc
 from hil_gateway.hil.sweep.spec import RunTask
 from hil_gateway.model.params import robot_params_from_dict
-from hil_gateway.rt import limit_numeric_threads
+from hil_gateway.rt import prepare_process
 from hil_gateway.world.scenario import load_scenario, scenario_from_dict
 
 STATUS_OK = "ok"
@@ -73,11 +73,11 @@ def failed_record(task: RunTask, error: str, wall_s: float = 0.0, cpu_s: float =
 def run_task(task: RunTask) -> dict[str, Any]:
     """Run one task; returns ``{"record": {...}, "files": {relative name: bytes}}``.
 
-    One BLAS thread per worker (hil_gateway.rt.limit_numeric_threads, the same set-up as every command):
+    One BLAS thread per worker (hil_gateway.rt.prepare_process, the same set-up as every command):
     the MPC's matrices are small and threads of several workers spinning against each other on a shared
     machine only cost time. Called here, so it holds on any engine's worker (local pool or Ray).
     """
-    limit_numeric_threads()
+    prepare_process()
     t0, c0 = time.perf_counter(), time.process_time()
     with tempfile.TemporaryDirectory(prefix="hil-sweep-run-") as tmp:
         out = Path(tmp)
