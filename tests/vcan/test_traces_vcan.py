@@ -15,6 +15,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -188,15 +189,20 @@ def test_decode_reads_candump_l_and_can_logger_files(tmp_path, vcan0):
     candump = subprocess.Popen([_tool("candump"), "-l", vcan0], cwd=dump_dir, stderr=subprocess.PIPE)
     logger_file = tmp_path / "can_logger.log"
     logger = subprocess.Popen(
-        [sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan0, "-f", str(logger_file)],
-        stdout=subprocess.DEVNULL,
+        [sys.executable, "-u", "-m", "can.logger", "-i", "socketcan", "-c", vcan0, "-f", str(logger_file)],
+        stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
+        text=True,
     )
     try:
-        time.sleep(2.0)  # both recorders are up (candump gives no sign; python needs its imports)
+        # can.logger prints "Connected to ..." once its socket is bound: frames sent later wait in the socket
+        # (a fixed sleep lost the first frames when its imports took longer, in a slow User-Mode Linux)
+        ready, _, _ = select.select([logger.stdout], [], [], 120.0)
+        assert ready and logger.stdout.readline().startswith("Connected to"), logger.poll()
+        time.sleep(2.0)  # candump gives no sign that it is up: a C program, up well within this
         with can.Bus(interface="socketcan", channel=vcan0) as tx:
             sent = _send_run(tx, codec, n_cycles=8)
-        time.sleep(0.5)
+        time.sleep(2.0)  # both have read every frame before SIGINT stops them
     finally:
         for p in (candump, logger):
             p.send_signal(signal.SIGINT)
