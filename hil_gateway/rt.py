@@ -250,10 +250,10 @@ def keep_heap() -> KnobResult:
     By default glibc serves a block above 128 KiB (a few of the MPC's arrays) with a fresh ``mmap`` and
     returns it on free, and trims the heap's top: the next cycle's arrays touch new pages again. Measured in
     a Test 4 run: 56 minor page faults per controller step while the event-triggered horizon shrank cycle by
-    cycle (0 otherwise); each costs about 0.3 ms in User-Mode Linux, which turned 2.5 ms solves into
-    18-20 ms and safe-stopped the realtime run. The classic real-time set-up (with ``mlockall``): the heap
-    grows to its peak once and stays. Applied to this process (``mallopt``) and, through ``GLIBC_TUNABLES``,
-    to the processes it starts. Not glibc (musl, macOS): reported, nothing changed.
+    cycle (0 otherwise); each costs 0.23 ms in User-Mode Linux (2.0 us on the host), which turned 2.5 ms
+    solves into 18-20 ms and safe-stopped the realtime run. The classic real-time set-up (with
+    ``mlockall``): the heap grows to its peak once and stays. Applied to this process (``mallopt``) and,
+    through ``GLIBC_TUNABLES``, to the processes it starts. Not glibc (musl, macOS): reported, no change.
     """
     tunables = (
         f"glibc.malloc.mmap_threshold={HEAP_MMAP_THRESHOLD_BYTES}"

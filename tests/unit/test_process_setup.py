@@ -41,7 +41,7 @@ def test_every_command_goes_through_the_limit(monkeypatch) -> None:
 
 
 HEAP_PROBE = """
-import json, resource, sys
+import json, os, resource, sys
 import numpy as np
 if sys.argv[1] == "keep":
     from hil_gateway.rt import prepare_process
@@ -57,7 +57,6 @@ cycle()
 f0 = faults()
 for _ in range(50):
     cycle()
-import os
 print(json.dumps({"faults": faults() - f0, "heap": heap, "tunables": os.environ.get("GLIBC_TUNABLES", "")}))
 """
 

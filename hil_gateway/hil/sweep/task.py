@@ -73,9 +73,10 @@ def failed_record(task: RunTask, error: str, wall_s: float = 0.0, cpu_s: float =
 def run_task(task: RunTask) -> dict[str, Any]:
     """Run one task; returns ``{"record": {...}, "files": {relative name: bytes}}``.
 
-    One BLAS thread per worker (hil_gateway.rt.prepare_process, the same set-up as every command):
-    the MPC's matrices are small and threads of several workers spinning against each other on a shared
-    machine only cost time. Called here, so it holds on any engine's worker (local pool or Ray).
+    The set-up of every command per worker (hil_gateway.rt.prepare_process): one BLAS thread, since the
+    MPC's matrices are small and threads of several workers spinning against each other on a shared
+    machine only cost time, and a heap that keeps its memory. Called here, so it holds on any engine's
+    worker (local pool or Ray).
     """
     prepare_process()
     t0, c0 = time.perf_counter(), time.process_time()
