@@ -30,16 +30,31 @@ class PlantClock(Protocol):
         ...
 
 
+UNIX_OFFSET_REFRESH_S = 1.0
+"""``RealtimeClock.unix_offset_s`` reads the Unix clock again after this much plant time, s."""
+
+
 @dataclass
 class RealtimeClock:
     """Plant time = wall time since construction (monotonic clock), s."""
 
     mode: ClockMode = "realtime"
     _t0: float = field(default_factory=time.monotonic)
+    _unix_offset: tuple[float, float] | None = None  # (Unix time at plant time 0, plant time it was read)
 
     def target_time_s(self) -> float:
         """Seconds since the clock started."""
         return time.monotonic() - self._t0
+
+    def unix_offset_s(self, plant_t_s: float) -> float:
+        """Unix time at plant time 0, s (a plant time + this = its Unix time). Read from the clocks at
+        most once per ``UNIX_OFFSET_REFRESH_S`` of plant time (``plant_t_s``: the plant's time now), as a
+        clock read is a system call in User-Mode Linux; a skip moves it at once, and a step of the Unix
+        clock is followed within the refresh time."""
+        cached = self._unix_offset
+        if cached is None or not 0.0 <= plant_t_s - cached[1] < UNIX_OFFSET_REFRESH_S:
+            cached = self._unix_offset = (time.time() - self.target_time_s(), plant_t_s)
+        return cached[0]
 
     def on_sync(self) -> None:
         """SYNCs do not move a real-time clock."""
@@ -47,10 +62,13 @@ class RealtimeClock:
     def restart(self) -> None:
         """Plant time 0 is now."""
         self._t0 = time.monotonic()
+        self._unix_offset = None
 
     def skip(self, seconds: float) -> None:
         """Wall time the plant did not simulate: plant time falls behind the wall clock by ``seconds``."""
         self._t0 += seconds
+        if self._unix_offset is not None:
+            self._unix_offset = (self._unix_offset[0] + seconds, self._unix_offset[1])
 
 
 @dataclass

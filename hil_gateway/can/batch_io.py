@@ -39,6 +39,7 @@ CANFD_MTU = 72  # bytes of a struct canfd_frame; a classic struct can_frame is 1
 SO_TIMESTAMPNS = 35
 MSG_DONTWAIT = 0x40
 SEND_RETRY_S = 0.005  # a full transmit queue: wait this long for room before counting the rest as failed
+IO_TIMING_EVERY = 8  # one drain / send in this many is timed for ``io_s`` (the first always)
 _CMSG_SPACE = 32  # cmsghdr (16) + struct timespec (16), 64-bit Linux
 _CMSG = struct.Struct("@QiiqQ")  # cmsg_len, cmsg_level, cmsg_type, tv_sec, tv_nsec
 
@@ -89,6 +90,9 @@ class SocketcanBatch:
 
     Counters: ``syscalls`` (system calls made), ``frames_in`` / ``frames_out``, and ``io_s``: wall time,
     s, spent draining and sending (the system calls and the frames' packing; not the waits for a frame).
+    ``io_s`` is sampled: one call in ``IO_TIMING_EVERY`` is timed and the mean scaled by the number of
+    calls, because each clock read is a system call in User-Mode Linux (~80 us on 2026-12-25: timing every
+    call cost more than the frames' own system calls).
     """
 
     def __init__(self, bus: can.BusABC, libc: Any) -> None:
@@ -112,7 +116,26 @@ class SocketcanBatch:
         self.syscalls = 0
         self.frames_in = 0
         self.frames_out = 0
-        self.io_s = 0.0
+        self._io_calls = 0  # drains and sends
+        self._io_timed = 0  # of them timed
+        self._io_timed_s = 0.0
+
+    @property
+    def io_s(self) -> float:
+        """Wall time spent in drains and sends, s (estimated from the timed sample of the calls)."""
+        return self._io_timed_s * self._io_calls / self._io_timed if self._io_timed else 0.0
+
+    def _timed(self, call: Any, *args: Any) -> Any:
+        """``call(*args)``, timed for ``io_s`` if it is one of every ``IO_TIMING_EVERY``th calls."""
+        self._io_calls += 1
+        if (self._io_calls - 1) % IO_TIMING_EVERY:
+            return call(*args)
+        t0 = time.perf_counter()
+        try:
+            return call(*args)
+        finally:
+            self._io_timed_s += time.perf_counter() - t0
+            self._io_timed += 1
 
     # ---- receive ----------------------------------------------------------------------------------
     def set_receive_buffer(self, size_bytes: int) -> int:
@@ -150,11 +173,7 @@ class SocketcanBatch:
 
     def drain(self) -> int:
         """Read every frame waiting on the socket (up to BATCH_FRAMES) with one recvmmsg; how many."""
-        t0 = time.perf_counter()
-        try:
-            return self._drain()
-        finally:
-            self.io_s += time.perf_counter() - t0
+        return self._timed(self._drain)
 
     def _drain(self) -> int:
         for i in range(self._rx_used):  # recvmmsg wrote these: restore what it changed
@@ -209,11 +228,7 @@ class SocketcanBatch:
     def send(self, msgs: list[can.Message]) -> int:
         """Send ``msgs`` in order with as few sendmmsg calls as the transmit queue allows; how many went
         out (a full queue is waited on for up to SEND_RETRY_S, then the rest is not sent)."""
-        t0 = time.perf_counter()
-        try:
-            return self._send(msgs)
-        finally:
-            self.io_s += time.perf_counter() - t0
+        return self._timed(self._send, msgs)
 
     def _send(self, msgs: list[can.Message]) -> int:
         frames = [build_can_frame(m) for m in msgs]
@@ -228,7 +243,7 @@ class SocketcanBatch:
             hdrs[i].hdr.iov = ctypes.pointer(iov[i])
             hdrs[i].hdr.iovlen = 1
             off += len(f)
-        sent, deadline = 0, time.perf_counter() + SEND_RETRY_S
+        sent, deadline = 0, None  # the retry deadline: read from the clock only once the queue is full
         while sent < len(frames):
             n = self._libc.sendmmsg(self.fd, ctypes.byref(hdrs[sent]), len(frames) - sent, 0)
             self.syscalls += 1
@@ -236,7 +251,11 @@ class SocketcanBatch:
                 sent += n
                 continue
             err = ctypes.get_errno()
-            if err not in (errno.ENOBUFS, errno.EAGAIN, errno.EINTR) or time.perf_counter() > deadline:
+            if err not in (errno.ENOBUFS, errno.EAGAIN, errno.EINTR):
+                break
+            now = time.perf_counter()
+            deadline = now + SEND_RETRY_S if deadline is None else deadline
+            if now > deadline:
                 break
             select.select([], [self.sock], [], SEND_RETRY_S)
             self.syscalls += 1

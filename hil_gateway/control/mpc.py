@@ -549,6 +549,11 @@ def _chunk_views(Gc: np.ndarray, w: int) -> tuple[np.ndarray, np.ndarray]:
     return rows[:, : N_X * w].reshape(rows.shape[0], w, N_X), rows[:, N_X * w :]
 
 
+def _no_clock() -> float:
+    """The clock of ``RtiSolver`` when its phases are not timed."""
+    return 0.0
+
+
 class RtiSolver:
     """Real-time iteration with a condensed dense QP in the blocked inputs and a safeguard.
 
@@ -589,6 +594,9 @@ class RtiSolver:
         self._rows_cache: dict[tuple[int, int], tuple[np.ndarray, list]] = {}
         self._cost_growth_run = 0
         self._last_cost: float | None = None
+        # True: each iteration's info gets "time_ms" (linearisation, assembly, QP, safeguard; profiling).
+        # Off by default: five clock reads a step are five system calls in User-Mode Linux
+        self.time_phases = False
         opts: dict = {"print_time": False}
         if cfg.qp_solver == "qpoases":
             opts.update(printLevel="none", sparse=False)
@@ -834,9 +842,10 @@ class RtiSolver:
         nb = self.nb
         info: dict = {"safeguard": {}}
         sg = info["safeguard"]
-        t0 = time.perf_counter()
+        clock = time.perf_counter if self.time_phases else _no_clock
+        t0 = clock()
         Xlin, Xz, Gs, Ja, ra, Mu, M0 = self._linearise(data, Ubar, Xbar, tail)
-        t1 = time.perf_counter()
+        t1 = clock()
         H, grad = self._hessian(data, Ubar, Ja, ra)
         if not (np.all(np.isfinite(H)) and np.all(np.isfinite(grad)) and np.all(np.isfinite(Xz))):
             sg["diverged_nonfinite"] = 1
@@ -844,10 +853,11 @@ class RtiSolver:
         Wq, Ws = self._weights(ne)
         ub = Ubar.reshape(-1)
         lb, ubd = cfg.u_min_nm - ub, cfg.u_max_nm - ub
-        t2 = time.perf_counter()
+        t2 = clock()
         dUe, status = self._qp(H, grad, lb, ubd)
-        t3 = time.perf_counter()
-        info["time_ms"] = {"lin": 1e3 * (t1 - t0), "assemble": 1e3 * (t2 - t1), "qp": 1e3 * (t3 - t2)}
+        t3 = clock()
+        if self.time_phases:
+            info["time_ms"] = {"lin": 1e3 * (t1 - t0), "assemble": 1e3 * (t2 - t1), "qp": 1e3 * (t3 - t2)}
         if dUe is None or not np.all(np.isfinite(dUe)):
             return SolveResult(Ubar, Xbar, False, f"qp failed: {status}", info=info)
         info["qp_status"] = status
@@ -890,7 +900,8 @@ class RtiSolver:
             info["alpha"] = 1.0
             U1 = _clip(Ubar + dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
             _, _, chk = self._merit(Xlin, dX, 1.0, U1, data, Wq, Ws, Mu)
-        info["time_ms"]["safeguard"] = 1e3 * (time.perf_counter() - t3)
+        if self.time_phases:
+            info["time_ms"]["safeguard"] = 1e3 * (time.perf_counter() - t3)
         U = _clip(ub + alpha * dU, cfg.u_min_nm, cfg.u_max_nm).reshape(cfg.nc_steps, N_U)
         X = Xlin + alpha * dX
         reason = self._check_plan(X, data, chk)

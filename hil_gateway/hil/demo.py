@@ -68,6 +68,8 @@ TAP_NICE = 10
 """Nice increment of the trace tap process."""
 TAP_START_TIMEOUT_S = 60.0
 """How long the trace tap may take to open its buses (and to finish its file at the end), s."""
+WALL_CHECK_CYCLES = 25
+"""The run's wall-time limit (``max_wall_s``) is checked every this many cycles."""
 TAP_RCVBUF_BYTES = 8 << 20
 """Receive buffer the trace tap asks for, bytes: frames queue there between drains (the kernel caps it at
 net.core.rmem_max without CAP_NET_ADMIN: about 270 CAN frames, 36 ms of a run's traffic)."""
@@ -404,7 +406,9 @@ def run_demo(opts: DemoOptions) -> DemoResult:
 
         def done(g: Gateway) -> bool:
             t_s = g.last_record.t_s if g.last_record is not None else 0.0
-            if time.monotonic() - wall0 > opts.max_wall_s or t_s >= run_limit:
+            # the wall limit every WALL_CHECK_CYCLES (a clock read is a system call in User-Mode Linux)
+            late = g.cycles % WALL_CHECK_CYCLES == 0 and time.monotonic() - wall0 > opts.max_wall_s
+            if late or t_s >= run_limit:
                 return True
             return g.mission_t_s >= duration - 1e-9
 

@@ -104,7 +104,9 @@ class DirectBuses(CanBuses):
     def send(self, bus_name: str, msgs: can.Message | Iterable[can.Message]) -> int:
         wire = self.wire_name(bus_name)
         kept = []
-        stamp = time.time()  # one clock read per batch (a system call in User-Mode Linux)
+        # the recorder's stamp: one clock read per batch, none without a recorder (the receivers stamp
+        # what they get; a clock read is a system call in User-Mode Linux)
+        stamp = time.time() if self.recorder is not None else 0.0
         for m in [msgs] if isinstance(msgs, can.Message) else list(msgs):
             if (
                 self.link_down
@@ -221,9 +223,10 @@ class PlantSide:
             self._apply(self.faults[self._next_fault], emu)
             self._next_fault += 1
         if self.perception is not None:
-            # realtime: stamps in Unix time, from the plant clock's origin now (the plant starts after the
-            # stand-in and may skip time when it falls behind; a stamp fixed at set-up went stale)
-            offset = time.time() - emu.clock.target_time_s() if emu.clock.mode == "realtime" else None
+            # realtime: stamps in Unix time, from the plant clock's origin as it is now (the plant starts
+            # after the stand-in and may skip time when it falls behind; a stamp fixed at set-up went
+            # stale): RealtimeClock.unix_offset_s, which follows every skip
+            offset = emu.clock.unix_offset_s(t) if emu.clock.mode == "realtime" else None
             self.perception.step(t, float(x[0]), float(x[1]), float(x[2]), offset)
         speed = float(np.hypot(x[3], x[4]))
         ph = emu.physics

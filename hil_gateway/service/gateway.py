@@ -131,12 +131,13 @@ class Gateway:
         return self.feedback.apply(bus_name, msg, self.now_s)
 
     # ---- 4. zenoh ---------------------------------------------------------------------------------
-    def poll_zenoh(self, tick: CycleTick) -> None:
-        """Hand over what zenoh's threads received: obstacles, liveliness changes, commands."""
+    def poll_zenoh(self, tick: CycleTick, clock_s: float | None = None) -> None:
+        """Hand over what zenoh's threads received: obstacles, liveliness changes, commands (obstacle stamps
+        judged at ``clock_s``, the cycle's perception clock; None: read it now)."""
         if self.resume_requested:
             self.resume_requested = False
             self.apply_command("resume", "signal:SIGUSR1")
-        for cmd, sender in self.intake.poll(tick):
+        for cmd, sender in self.intake.poll(tick, clock_s):
             self.apply_command(cmd, sender)
 
     def apply_command(self, cmd: str, sender: str = "local") -> None:
@@ -165,7 +166,7 @@ class Gateway:
         now, fb = self.now_s, self.feedback
         state.mission_t_s = self.mission.t_s
         if mode is Mode.RUNNING and self.estimator.has_ins:
-            visible = self.obstacles.visible(self.perception_clock(state.tick))
+            visible = self.obstacles.visible(state.perception_clock_s)
             t, cmd = self.mission.controller_step(self.estimator, now, visible, self.supervisor.resumes)
             self.last_command = state.command = cmd
             state.controller_t_s = t
@@ -213,12 +214,13 @@ class Gateway:
         self.send_sync(tick.t_s)
         self.collect(state)
         self.feedback.update_leg_poses()
-        self.poll_zenoh(tick)
+        # read once a cycle (realtime: Unix time, a system call in User-Mode Linux)
+        state.perception_clock_s = self.perception_clock(tick)
+        self.poll_zenoh(tick, state.perception_clock_s)
         mode = self.supervise()
         self.decide(state, mode)
         self.send_commands(state, mode)
         self.publish_status(state)
-        state.perception_clock_s = self.perception_clock(tick)
         rec = state.freeze(self.cycles - 1, mode, self.estimator, *self.intake.take_obstacle_news())
         self.last_record = rec
         for hook in self._hooks:

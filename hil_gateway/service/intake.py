@@ -97,16 +97,17 @@ class ZenohIntake:
     def _on_accept(self, event: ObstacleEvent, clock_s: float) -> None:
         self._accepted.append(AcceptedObstacle(event, clock_s))
 
-    def poll(self, tick: CycleTick) -> list[tuple[str, str]]:
-        """Take in what arrived (obstacles: at most ``max_events_per_cycle``); returns the operator
-        commands as (command, sender) in order of arrival, command "bad" for a message that is none
-        (counted here; the gateway logs each with its outcome)."""
+    def poll(self, tick: CycleTick, clock_s: float | None = None) -> list[tuple[str, str]]:
+        """Take in what arrived (obstacles: at most ``max_events_per_cycle``, judged at ``clock_s``, the
+        perception clock of the cycle; None: read it now); returns the operator commands as (command,
+        sender) in order of arrival, command "bad" for a message that is none (counted here; the gateway
+        logs each with its outcome)."""
         z = self.link
         if z is None:
             return []
         for key, alive in z.liveliness.drain(MAX_SENDERS):
             self.obstacles.liveliness(key, alive)
-        self.now_s = self.perception_clock(tick)
+        self.now_s = self.perception_clock(tick) if clock_s is None else clock_s
         batch = z.obstacles.drain(self.obstacles.config.max_events_per_cycle)
         rejected = self.obstacles.ingest(batch, self.now_s)
         self._rejects.extend(r.reason for r in rejected)

@@ -1,12 +1,13 @@
 """INS model: rates, pose -> WGS84, velocity / heading conventions, latency, noise."""
 
 import math
+import time
 
 import numpy as np
 import pytest
 
 from hil_gateway.world.geodesy import EnuOrigin, geodetic_to_enu
-from plant_emulator.clock import LockstepClock, make_clock
+from plant_emulator.clock import LockstepClock, RealtimeClock, make_clock
 from plant_emulator.ins import InsConfig, InsErrors, InsModel
 
 
@@ -88,3 +89,33 @@ def test_lockstep_clock_counts_syncs():
     with pytest.raises(ValueError, match="clock"):
         make_clock("sundial", 0.02)
     assert make_clock("realtime", 0.02).target_time_s() >= 0.0
+
+
+def test_the_realtime_clocks_unix_offset_is_read_once_a_second_and_follows_a_skip(monkeypatch):
+    """The perception stand-in stamps in Unix time from the plant clock's offset: read from the clocks
+    once per second of plant time (each read is a system call in User-Mode Linux), moved by a skip."""
+    wall = {"mono": 100.0, "unix": 5000.0}
+    reads = []
+
+    def read(key):
+        reads.append(key)
+        return wall[key]
+
+    monkeypatch.setattr(time, "monotonic", lambda: read("mono"))
+    monkeypatch.setattr(time, "time", lambda: read("unix"))
+    c = RealtimeClock()
+    c.restart()  # plant time 0 = monotonic 100 s = Unix 5000 s
+    assert c.unix_offset_s(0.0) == pytest.approx(5000.0)
+    n = len(reads)
+    for k in range(1, 50):  # 49 periods of 20 ms: the cached offset, no clock read
+        wall["mono"] += 0.02
+        wall["unix"] += 0.02
+        assert c.unix_offset_s(k * 0.02) == pytest.approx(5000.0)
+    assert len(reads) == n
+    c.skip(0.3)  # plant time falls 0.3 s behind the wall: each plant time is 0.3 s later in Unix time
+    assert c.unix_offset_s(0.98) == pytest.approx(5000.3) and len(reads) == n
+    wall["mono"] += 0.02
+    wall["unix"] += 0.02 + 2.0  # the Unix clock steps (NTP): followed at the next refresh
+    assert c.unix_offset_s(1.0) == pytest.approx(5002.3) and len(reads) == n + 2
+    c.restart()  # a restart forgets the offset
+    assert c.unix_offset_s(0.0) == pytest.approx(wall["unix"]) and len(reads) == n + 5

@@ -503,3 +503,29 @@ def test_a_leg_without_a_pose_holds_its_cylinder_targets_and_is_counted(rig):
     np.testing.assert_array_equal(second[1], first[1])
     assert not np.allclose(second[0], first[0])  # the other legs follow the new steering
     assert sender.errors["leg_ik"] == 1
+
+
+def test_the_perception_clock_is_read_once_a_cycle_and_every_step_sees_that_reading():
+    """Realtime, the perception clock is Unix time (a system call in User-Mode Linux): one reading per
+    cycle, used by the obstacle intake, the controller's visible obstacles and the record."""
+    readings = []
+
+    def clock(tick):
+        readings.append(tick.t_s)
+        return 1000.0 + tick.t_s
+
+    zenoh = FakeZenoh()
+    records = []
+    (gw, plant, ctrl, sched), close = _rig(zenoh_link=zenoh, perception_clock=clock, hooks=[records.append])
+    try:
+        _run(gw, sched, 15)
+        # stamped at the perception clock of cycle 15: accepted there, and seen by its controller step
+        box = ObstacleEvent("box1", 1000.0 + 15 * gw.period_s, 12.0, 0.0, 1.6, 0.4, 0.6, "box")
+        zenoh.obstacles.put(encode_obstacle_event(box))
+        _run(gw, sched, 3)
+    finally:
+        close()
+    assert readings == pytest.approx([k * gw.period_s for k in range(18)])  # once per cycle
+    assert [r.perception_clock_s for r in records] == pytest.approx([1000.0 + t for t in readings])
+    assert records[15].accepted_obstacles == (AcceptedObstacle(box, 1000.0 + 15 * gw.period_s),)
+    assert ctrl.calls[-3][2] == [box]
