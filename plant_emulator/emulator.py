@@ -52,6 +52,7 @@ from plant_emulator.sdo import CanopenNode
 log = logging.getLogger(__name__)
 
 CHUNK_S = 0.005  # plant integration chunk (see _advance_to), s
+SKIP_LOG_INTERVAL_S = 1.0  # a realtime plant that skips time logs it at most once per this plant time, s
 
 # CiA 301 error register (0x1001): bit 0 generic, 1 current, 2 voltage, 3 temperature, 4 communication
 
@@ -192,6 +193,7 @@ class Emulator:
         self._next_status_s = c.status_period_s if c.status_period_s > 0 else math.inf
         self._started = False
         self.max_lag_s = 0.0  # realtime: largest lag of plant time behind wall time seen, s
+        self._skip_logged_s = -math.inf  # plant time of the last "fell behind" log line, s
         if c.auto_start:
             for node in self._all_nodes():
                 node.nmt.state = NmtState.OPERATIONAL
@@ -294,6 +296,16 @@ class Emulator:
             self.clock.skip(skip)
             self.ins.skip(skip)  # the GNSS clock keeps the wall clock's pace (InsModel.skip)
             self.stats["lag_skipped_ms"] += round(skip * 1e3)
+            if self.t_s - self._skip_logged_s >= SKIP_LOG_INTERVAL_S:  # at most one line a second
+                self._skip_logged_s = self.t_s
+                log.warning(
+                    "realtime plant %.0f ms behind the wall clock at plant time %.2f s: %.0f ms skipped "
+                    "(%d ms in all so far)",
+                    lag * 1e3,
+                    self.t_s,
+                    skip * 1e3,
+                    self.stats["lag_skipped_ms"],
+                )
             target -= skip
         if not now:
             target = math.floor(target / CHUNK_S + 1e-9) * CHUNK_S

@@ -251,6 +251,26 @@ class EventMpcController:
         self.stats.resets += 1
         self._align(t_s, np.asarray(x, dtype=float).reshape(-1))
 
+    def warm_up(self, x0: np.ndarray) -> float:
+        """Solve the problem at mission time 0 from ``x0`` (10,) once, as a cold start does, and forget the
+        result; returns the time it took, s. The first step of a fresh process pays for first calls (the
+        compiled code's pages, the QP solver's set-up, the solver's caches, fresh memory): on the host
+        about twice a cold step, in User-Mode Linux 40 ms where a step takes 3 ms, and at SCHED_FIFO that
+        starves whatever shares the CPU. Done before the control loop (``service.runner``), that cost is
+        paid outside it. Nothing the next step reads changes but those caches (the solver is reset). A
+        non-finite ``x0`` does nothing."""
+        t_start = time.perf_counter()
+        x = np.asarray(x0, dtype=float).reshape(-1)
+        if not self._state_ok(x):
+            return 0.0
+        _tk, x_ref, p = self.horizon(0.0)
+        data = StageData(x0=x, x_ref=x_ref, p=p, n_eff=self.horizon_steps(0.0))
+        Ubar, Xbar = self._initial_guess(x, p)
+        self.solver.reset()
+        self.solver.solve(data, Ubar, Xbar, iterations=self.cfg.startup_iterations)
+        self.solver.reset()
+        return time.perf_counter() - t_start
+
     def _align(self, t_s: float, x: np.ndarray) -> None:
         self._U = self._X = None
         self._integral_m = (0.0, 0.0)  # a resume starts the integral action afresh

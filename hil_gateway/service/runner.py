@@ -253,6 +253,9 @@ def open_service(
         stack.callback(z.close)
     if controller is None:
         controller = make_controller(scenario, params, can_cfg.control_period_s)
+    warm_up = getattr(controller, "warm_up", None)
+    if warm_up is not None:  # the first calls' cost paid here, not in the first running cycle
+        warm_up(scenario.initial_state)
     perception_clock = None
     if cfg.clock == "realtime":
         perception_clock = lambda tick: time.time()  # noqa: E731 - stamps are Unix time on the robot

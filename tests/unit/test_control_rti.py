@@ -246,3 +246,21 @@ def test_offset_free_tracking_of_a_steering_bias(steering_bias):
     )
     res0 = run_closed_loop(dataclasses.replace(sc, duration_s=8.0), PARAMS, cfg0, plant="ideal")
     assert np.mean(np.abs(_lateral(res0.log.arrays())[-100:])) > 0.02
+
+
+def test_warm_up_solves_once_and_leaves_the_controller_as_it_was():
+    """``EventMpcController.warm_up`` pays the first calls before the control loop: the steps after it are
+    the steps a fresh controller takes (same commands, same statistics), and a bad state does nothing."""
+    sc = _straight(2.0, controller="no1")
+    cfg = ControllerConfig.preset("no1", dt_s=0.02)
+    cold, warm = EventMpcController(cfg, PARAMS, sc), EventMpcController(cfg, PARAMS, sc)
+    assert warm.warm_up(np.full(N_X, np.nan)) == 0.0
+    assert warm.warm_up(sc.initial_state) > 0.0
+    assert warm.stats == cold.stats  # not a control cycle
+    x = sc.initial_state.copy()
+    for k in range(5):
+        a, b = cold.step(0.02 * k, x), warm.step(0.02 * k, x)
+        np.testing.assert_array_equal(a.motor_torque_nm, b.motor_torque_nm)
+        assert a.solver_ok and b.solver_ok and a.info["iterations"] == b.info["iterations"]
+        x = x + 0.02 * np.r_[x[3], 0.0, 0.0, np.zeros(7)]  # roll on at the measured speed
+    assert warm.stats == cold.stats

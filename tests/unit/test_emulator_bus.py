@@ -238,7 +238,7 @@ def test_realtime_clock_follows_the_wall_clock(bench):
 
 
 def test_a_realtime_plant_that_falls_behind_skips_the_time_but_its_gnss_clock_keeps_the_wall_clocks_pace(
-    bench,
+    bench, caplog
 ):
     """A stalled real-time plant skips the wall time beyond ``realtime_max_lag_s`` (the world stands still);
     the INS' GNSS time must not fall behind with the plant time: a receiver's clock never steps back against
@@ -269,6 +269,9 @@ def test_a_realtime_plant_that_falls_behind_skips_the_time_but_its_gnss_clock_ke
     assert len(before) >= 5 and len(after) >= 5
     # arrival jitter is a poll or two; the plant time itself is now >= 0.4 s behind the wall clock
     assert abs(np.median(after) - np.median(before)) < 0.1, (np.median(before), np.median(after))
+    # said in the log, once (at most a line a second of plant time)
+    behind = [r for r in caplog.records if "behind the wall clock" in r.getMessage()]
+    assert len(behind) == 1 and behind[0].levelname == "WARNING", [r.getMessage() for r in behind]
 
 
 def test_pdos_only_in_nmt_operational(bench):
