@@ -266,9 +266,8 @@ class EventMpcController:
         _tk, x_ref, p = self.horizon(0.0)
         data = StageData(x0=x, x_ref=x_ref, p=p, n_eff=self.horizon_steps(0.0))
         Ubar, Xbar = self._initial_guess(x, p)
-        self.solver.reset()
         self.solver.solve(data, Ubar, Xbar, iterations=self.cfg.startup_iterations)
-        self.solver.reset()
+        self.solver.reset()  # whatever the solve left (its safeguard's cost history) is forgotten
         return time.perf_counter() - t_start
 
     def _align(self, t_s: float, x: np.ndarray) -> None:

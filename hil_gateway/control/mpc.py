@@ -901,7 +901,7 @@ class RtiSolver:
             U1 = _clip(Ubar + dU.reshape(Ubar.shape), cfg.u_min_nm, cfg.u_max_nm)
             _, _, chk = self._merit(Xlin, dX, 1.0, U1, data, Wq, Ws, Mu)
         if self.time_phases:
-            info["time_ms"]["safeguard"] = 1e3 * (time.perf_counter() - t3)
+            info["time_ms"]["safeguard"] = 1e3 * (clock() - t3)
         U = _clip(ub + alpha * dU, cfg.u_min_nm, cfg.u_max_nm).reshape(cfg.nc_steps, N_U)
         X = Xlin + alpha * dX
         reason = self._check_plan(X, data, chk)

@@ -62,8 +62,9 @@ print(json.dumps({"faults": faults() - f0, "heap": heap, "tunables": os.environ.
 
 
 def test_the_heap_keeps_its_memory_so_a_cycle_s_fresh_arrays_cost_no_page_faults() -> None:
-    """By default glibc gives every large block a fresh mmap: each cycle's arrays page-fault again (about
-    0.3 ms each in User-Mode Linux); after prepare_process they are served from a heap that stays."""
+    """By default glibc gives every large block a fresh mmap: each cycle's arrays page-fault again (0.23 ms
+    each in User-Mode Linux, measured; 2.0 us on the host); after prepare_process they are served from a
+    heap that stays."""
     env = {k: v for k, v in os.environ.items() if k != "GLIBC_TUNABLES"}
     got = {}
     for mode in ("default", "keep"):
