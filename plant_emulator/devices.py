@@ -126,23 +126,18 @@ def plant_models(
 
 
 def advance_with_drives(physics: PlantPhysics, drives: list[WheelDrive], n_steps: int) -> np.ndarray:
-    """``n_steps`` physics steps; each drive's :meth:`~WheelDrive.update` produces its torque per step
+    """``n_steps`` physics steps; each drive's :meth:`~WheelDrive.update_steps` produces its torque per step
     (its ripple at the motor angle extrapolated with the wheel speed at the start), then the encoders
     follow the wheels (trapezoidal rule). Returns the states at the step boundaries, (n_steps + 1, 10)."""
     dt = physics.dt_s
     w0 = physics.state[6:10]
-    torques = [
-        [
-            d.update(dt, d.motor_angle_rad + d.config.gear_ratio * float(w0[i]) * j * dt)
-            for i, d in enumerate(drives)
-        ]
-        for j in range(n_steps)
+    per_drive = [
+        d.update_steps(dt, n_steps, d.motor_angle_rad, d.config.gear_ratio * float(w0[i]))
+        for i, d in enumerate(drives)
     ]
-    xs = physics.advance_steps(torques)
-    for j in range(1, n_steps + 1):
-        w_mean = 0.5 * (xs[j - 1, 6:10] + xs[j, 6:10])
-        for i, d in enumerate(drives):
-            d.rotate(dt, float(w_mean[i]))
+    xs = physics.advance_steps(list(zip(*per_drive, strict=True)))
+    for i, d in enumerate(drives):
+        d.rotate_steps(dt, xs[:, 6 + i])
     return xs
 
 

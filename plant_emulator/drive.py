@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from hil_gateway.can.cia402 import Cia402State, EmcyCode, ModeOfOperation, NmtState
 from hil_gateway.tomlconf import Checks
 from plant_emulator.cia402 import Cia402StateMachine, NmtStateMachine, SyncRpdoNode
@@ -140,40 +142,64 @@ class WheelDrive(SyncRpdoNode):
         self.faults += 1
 
     def update(self, dt_s: float, motor_angle_rad: float | None = None) -> float:
-        """Advance the drive's torque by ``dt_s``: the motor torque produced during this step, N m.
+        """Advance the drive's torque by ``dt_s``: the motor torque produced during this step, N m
+        (:meth:`update_steps` for one step at ``motor_angle_rad``, default: the encoder's angle)."""
+        theta = self.motor_angle_rad if motor_angle_rad is None else motor_angle_rad
+        return self.update_steps(dt_s, 1, theta, 0.0)[0]
+
+    def update_steps(
+        self, dt_s: float, n_steps: int, motor_angle_rad: float, motor_speed_rad_s: float
+    ) -> list[float]:
+        """Advance the drive's torque by ``n_steps`` steps of ``dt_s``: the motor torque produced during
+        each step, N m.
 
         0 unless OPERATION ENABLED; saturated to +-max_torque_nm and slew-limited to
         torque_rate_limit_nm_per_s; with ``torque_time_constant_s`` > 0 the torque actual follows the
         slewed set-point with that first-order lag (exact for a set-point held over the step). The torque
-        actual (what TPDO1 reports, from the motor current) has no ripple; the produced torque is
-        torque actual x (1 + a sin(n theta + phi)) at ``motor_angle_rad`` (default: the encoder's angle).
+        actual (what TPDO1 reports, from the motor current) has no ripple; the produced torque in step j is
+        torque actual x (1 + a sin(n theta_j + phi)), the motor angle theta_j = ``motor_angle_rad`` +
+        ``motor_speed_rad_s`` x j x dt_s extrapolated from the start.
         """
         cfg = self.config
-        if self.sm.operation_enabled:
-            goal = min(max(self.target_torque_nm, -cfg.max_torque_nm), cfg.max_torque_nm)
-            step = cfg.torque_rate_limit_nm_per_s * dt_s
-            if cfg.torque_time_constant_s > 0:
-                ref = self.torque_reference_nm
-                self.torque_reference_nm = ref + min(max(goal - ref, -step), step)
-                k = 1.0 - math.exp(-dt_s / cfg.torque_time_constant_s)
-                self.torque_actual_nm += (self.torque_reference_nm - self.torque_actual_nm) * k
+        out: list[float] = []
+        enabled = self.sm.operation_enabled
+        goal = min(max(self.target_torque_nm, -cfg.max_torque_nm), cfg.max_torque_nm)
+        step = cfg.torque_rate_limit_nm_per_s * dt_s
+        tau = cfg.torque_time_constant_s
+        k = 1.0 - math.exp(-dt_s / tau) if tau > 0 else 0.0
+        a, n_rip, phase = cfg.torque_ripple_fraction, cfg.torque_ripple_per_rev, self.ripple_phase_rad
+        for j in range(n_steps):
+            if enabled:
+                if tau > 0:
+                    ref = self.torque_reference_nm
+                    self.torque_reference_nm = ref + min(max(goal - ref, -step), step)
+                    self.torque_actual_nm += (self.torque_reference_nm - self.torque_actual_nm) * k
+                else:
+                    self.torque_actual_nm += min(max(goal - self.torque_actual_nm, -step), step)
             else:
-                self.torque_actual_nm += min(max(goal - self.torque_actual_nm, -step), step)
-        else:
-            self.torque_actual_nm = 0.0
-            self.torque_reference_nm = 0.0
-        if cfg.torque_ripple_fraction > 0:
-            theta = self.motor_angle_rad if motor_angle_rad is None else motor_angle_rad
-            ripple = cfg.torque_ripple_fraction * math.sin(
-                cfg.torque_ripple_per_rev * theta + self.ripple_phase_rad
-            )
-            return self.torque_actual_nm * (1.0 + ripple)
-        return self.torque_actual_nm
+                self.torque_actual_nm = 0.0
+                self.torque_reference_nm = 0.0
+            if a > 0:
+                theta = motor_angle_rad + motor_speed_rad_s * j * dt_s
+                out.append(self.torque_actual_nm * (1.0 + a * math.sin(n_rip * theta + phase)))
+            else:
+                out.append(self.torque_actual_nm)
+        return out
 
     def rotate(self, dt_s: float, mean_wheel_speed_rad_s: float) -> None:
         """The wheel turned at ``mean_wheel_speed_rad_s`` (mean over the step) for ``dt_s``: move the
         motor encoder (gear ratio x wheel angle)."""
         self.motor_angle_rad += self.config.gear_ratio * mean_wheel_speed_rad_s * dt_s
+
+    def rotate_steps(self, dt_s: float, wheel_speeds_rad_s: np.ndarray) -> None:
+        """:meth:`rotate` for each step between the wheel speeds ``wheel_speeds_rad_s`` at the step
+        boundaries (n + 1 values, rad/s): the mean of each step's two ends (trapezoidal rule)."""
+        g = self.config.gear_ratio
+        w = wheel_speeds_rad_s.tolist()
+        angle = self.motor_angle_rad
+        for j in range(1, len(w)):
+            angle += g * (0.5 * (w[j - 1] + w[j])) * dt_s
+        self.motor_angle_rad = angle
 
     def sample(self, now_s: float) -> DriveTpdo:
         """The TPDO values at ``now_s``: encoder position (floor to increments) and the velocity an encoder

@@ -615,9 +615,15 @@ class Emulator:
             self.stats["encode_error:tpdo"] += 1
             log.debug("cannot encode tpdo: %s", exc)
             return
+        node_co = self.canopen[node.node_id]
+        cobs = node_co.passthrough_cobs()
+        if len(msgs) <= len(cobs) and all(m.arbitration_id == cobs[i] for i, m in enumerate(msgs)):
+            node_co.keep_tpdo_data([bytes(m.data) for m in msgs])  # the common case: EDS mapping
+            out.setdefault(self._bus_name(node), []).extend(msgs)
+            return
         frames = {i + 1: (m.arbitration_id, bytes(m.data)) for i, m in enumerate(msgs)}
         as_encoded = {frame: m for frame, m in zip(frames.values(), msgs, strict=True)}
-        for cob, data in self.canopen[node.node_id].tpdo_frames(frames):
+        for cob, data in node_co.tpdo_frames(frames):
             # a TPDO as the codec built it goes out as that frame; a remapped one as a new frame
             m = as_encoded.get((cob, data)) or can.Message(
                 arbitration_id=cob, data=data, is_extended_id=False

@@ -199,6 +199,7 @@ class InsModel:
     """Wall time the plant did not simulate, s (:meth:`skip`): GNSS time is plant time plus this."""
     _next_due_s: dict[str, float] = field(default_factory=dict)
     _queue: deque = field(default_factory=deque)
+    _wake_s: float = 0.0  # nothing is due before this plant time, s (see measure)
     _rng: np.random.Generator = field(init=False)
     _errors: dict[str, GaussMarkov] = field(init=False)
 
@@ -215,6 +216,7 @@ class InsModel:
         }
         # first output one period after start, then on the grid k / rate
         self._next_due_s = {n: (1.0 / self._rate(n) if self._rate(n) > 0 else math.inf) for n in OUTPUTS}
+        self._wake_s = min(self._next_due_s.values())
 
     def skip(self, seconds: float) -> None:
         """The plant did not simulate ``seconds`` of wall time (a real-time plant that fell behind skips
@@ -279,7 +281,12 @@ class InsModel:
     def measure(
         self, t_s: float, state: np.ndarray, grade_rad: float = 0.0, up_m: float = 0.0
     ) -> list[tuple[str, InsSolution]]:
-        """Outputs due at plant time ``t_s`` (after the configured latency), oldest first."""
+        """Outputs due at plant time ``t_s`` (after the configured latency), oldest first.
+
+        Called every plant step (1 kHz) but due at the output rates: before the next due output or queued
+        solution it returns at once (one comparison)."""
+        if t_s + 1e-9 < self._wake_s:
+            return []
         due = [n for n in OUTPUTS if self._rate(n) > 0 and t_s + 1e-9 >= self._next_due_s[n]]
         if due:
             sol = self.solution(t_s, state, grade_rad, up_m)
@@ -292,4 +299,5 @@ class InsModel:
         while self._queue and self._queue[0][0] <= t_s + 1e-9:
             _, n, sol = self._queue.popleft()
             out.append((n, sol))
+        self._wake_s = min(min(self._next_due_s.values()), self._queue[0][0] if self._queue else math.inf)
         return out

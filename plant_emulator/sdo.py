@@ -92,6 +92,7 @@ class CanopenNode:
     _upload: _Upload | None = None
     _tpdo_data: dict[int, bytes] = field(default_factory=dict)  # the last TPDO frames, not yet in the OD
     _tpdo_plan: dict[int, tuple[int, tuple[int, ...], bool]] | None = None  # see _plan
+    _passthrough: tuple[object, tuple[int, ...]] = (None, ())  # (the plan it was read from, COB-IDs)
 
     @classmethod
     def from_eds(
@@ -311,6 +312,28 @@ class CanopenNode:
                 plan[p.number] = (int(self.od.value(com_index, 1)), entries, entries == p.entries)
             self._tpdo_plan = plan
         return self._tpdo_plan
+
+    def passthrough_cobs(self) -> tuple[int, ...]:
+        """COB-IDs of TPDO 1, 2, ... up to the first that does not go out as the codec builds it (disabled
+        or remapped): a codec frame with the COB-ID at its position here is sent unchanged
+        (:meth:`tpdo_frames`' first case, without its dictionaries; the caller then hands the data to
+        :meth:`keep_tpdo_data`). Kept with the plan."""
+        plan = self._plan()
+        if self._passthrough[0] is not plan:
+            cobs = []
+            for number in range(1, len(plan) + 1):
+                entry = plan.get(number)
+                if entry is None or not entry[2] or entry[0] & PDO_COB_ID_INVALID:
+                    break
+                cobs.append(entry[0] & 0x7FF)
+            self._passthrough = (plan, tuple(cobs))
+        return self._passthrough[1]
+
+    def keep_tpdo_data(self, data: list[bytes]) -> None:
+        """The data of TPDO 1, 2, ... as sent unchanged (:meth:`passthrough_cobs`): kept for the object
+        dictionary as :meth:`tpdo_frames` keeps it."""
+        for i, d in enumerate(data):
+            self._tpdo_data[i + 1] = d
 
     def tpdo_frames(self, frames: dict[int, tuple[int, bytes]]) -> list[tuple[int, bytes]]:
         """The TPDOs to send as (COB-ID, data): ``frames`` maps PDO number -> (default COB-ID, codec bytes).

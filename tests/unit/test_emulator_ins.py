@@ -62,6 +62,26 @@ def test_latency_delays_output():
     assert all(t - s.stamp_s == pytest.approx(0.005) for t, _, s in out)
 
 
+def test_every_output_comes_on_its_grid_after_the_latency_and_a_disabled_one_never():
+    """measure is called every 1 ms step and returns at once between outputs: what it delivers is each
+    enabled output at every k / rate (measured then), at the first step after that plus the latency."""
+    cfg = InsConfig(
+        inspvacmp_rate_hz=50.0,
+        position_rapid_rate_hz=8.0,
+        cog_sog_rate_hz=0.0,
+        errors=InsErrors(latency_s=0.0135),
+    )
+    out = run(InsModel(cfg), 1.0)
+    for name, rate in (("inspvacmp", 50.0), ("position_rapid", 8.0)):
+        got = [(t, s.stamp_s) for t, n, s in out if n == name]
+        stamps = [k / rate for k in range(1, 1000) if k / rate + 0.0135 <= 1.0 + 1e-9]
+        assert [s for _, s in got] == pytest.approx(stamps, abs=1e-9)
+        assert [t for t, _ in got] == pytest.approx(
+            [math.ceil((s + 0.0135) * 1e3 - 1e-6) / 1e3 for s in stamps]
+        )
+    assert not [n for _, n, _ in out if n == "cog_sog"]
+
+
 def test_noise_is_seeded_and_has_the_configured_size():
     cfg = InsConfig(errors=InsErrors(position_rms_m=0.5), seed=3)
     origin = cfg.origin

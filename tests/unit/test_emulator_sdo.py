@@ -142,6 +142,7 @@ def test_tpdo_mapping_read_and_changed(plant):
     assert drive.sdo[0x1A00][0].raw == 2
     assert drive.sdo[0x1A00][2].raw == 0x60640020
     assert drive.sdo[0x1800][1].raw == 0x181  # re-enabled by save()
+    assert emu.canopen[DRIVE_NODE].passthrough_cobs() == ()  # TPDO1 is packed anew, TPDO2 behind it too
 
     drive.nmt.state = "OPERATIONAL"
     _sync_until(network, tpdo1)
@@ -162,6 +163,7 @@ def test_tpdo_mapping_read_and_changed(plant):
     drive.nmt.state = "RESET"
     drive.nmt.wait_for_bootup(TIMEOUT_S)
     assert drive.sdo[0x1A00][2].raw == 0x60770010
+    assert emu.canopen[DRIVE_NODE].passthrough_cobs() == (0x181, 0x281)  # both as the codec builds them
     assert emu.stats["sdo_rx"] > 0
 
 

@@ -277,3 +277,37 @@ def test_emulated_io_with_ideal_sensors_tracks_like_the_direct_sim():
     assert np.max(np.abs(emulated["error"][:, :2])) < 0.002
     assert np.max(np.abs(emulated["x_meas"][:, :2] - emulated["x"][:, :2])) < 1e-3
     assert np.max(np.abs(direct["error"][:, :2])) < 0.002
+
+
+def _enabled_drive(cfg: DriveConfig, node_id: int = 1) -> WheelDrive:
+    d = WheelDrive(node_id=node_id, config=cfg, ripple_phase_rad=0.7)
+    d.nmt.state = d.nmt.state.OPERATIONAL
+    for cw in (0x06, Controlword.ENABLE_OPERATION):
+        d.receive_rpdo(cw, 3.0, 0.0)
+        d.sync()
+    return d
+
+
+def test_a_drives_chunk_of_steps_is_its_steps_one_by_one():
+    """update_steps / rotate_steps (the plant's 5 ms chunk in one call per drive) give the torques and
+    the encoder angle of one update / rotate per 1 ms step, to the bit (slew, lag and ripple on)."""
+    cfg = DriveConfig(
+        torque_rate_limit_nm_per_s=400.0,
+        torque_time_constant_s=0.003,
+        torque_ripple_fraction=0.03,
+        torque_ripple_per_rev=3,
+    )
+    a, b = _enabled_drive(cfg), _enabled_drive(cfg)
+    a.motor_angle_rad = b.motor_angle_rad = 1.25
+    speed = 40.0 * 7.5  # motor rad/s
+    chunk = a.update_steps(0.001, 5, a.motor_angle_rad, speed)
+    one_by_one = [b.update(0.001, b.motor_angle_rad + speed * j * 0.001) for j in range(5)]
+    assert chunk == one_by_one
+    assert (a.torque_actual_nm, a.torque_reference_nm) == (b.torque_actual_nm, b.torque_reference_nm)
+    wheel = np.array([7.5, 7.6, 7.4, 7.7, 7.9, 8.0])
+    a.rotate_steps(0.001, wheel)
+    for j in range(1, 6):
+        b.rotate(0.001, float(0.5 * (wheel[j - 1] + wheel[j])))
+    assert a.motor_angle_rad == b.motor_angle_rad
+    a.fault(0x2310)  # not OPERATION ENABLED: no torque in any step of the chunk
+    assert a.update_steps(0.001, 5, 0.0, speed) == [0.0] * 5
