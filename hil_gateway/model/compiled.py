@@ -142,6 +142,7 @@ class BufferedFunction:
 
     def call(self, *inputs: np.ndarray) -> list[np.ndarray]:
         for buf, x in zip(self._in, inputs, strict=True):
-            np.copyto(buf, np.reshape(x, buf.shape))
+            # the array method: np.reshape's dispatch costs about as much as the copy of a small input
+            np.copyto(buf, x.reshape(buf.shape) if type(x) is np.ndarray else np.reshape(x, buf.shape))
         self._eval()
         return self._out
